@@ -1,0 +1,211 @@
+"""Strict YAML configuration: one frozen dataclass per section, defaults in `auv_sil.sections`.
+
+A config file is a mapping of section name -> mapping of key -> value. Every key must be a field
+of that section's dataclass, every value must have the field's type, and each section's
+`__post_init__` rejects impossible values with `require(...)`. Errors name the file and the
+dotted key, e.g. ``configs/line.yaml: vehicle.rudder_limit_deg: must be > 0 (got 0)``.
+
+`--set section.key=value` overrides are parsed as YAML scalars and validated the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Mapping, get_args, get_origin
+
+import yaml
+
+
+class ConfigError(Exception):
+    """A configuration problem, with where it is (file and dotted key)."""
+
+    def __init__(self, source: str, key: str | None, message: str):
+        self.source, self.key, self.message = source, key, message
+        where = f"{source}: {key}" if key else source
+        super().__init__(f"{where}: {message}")
+
+
+class FieldError(ValueError):
+    """Raised by a section's validation; the loader adds the file and section name."""
+
+    def __init__(self, key: str, message: str):
+        self.key, self.message = key, message
+        super().__init__(f"{key}: {message}")
+
+
+def require(condition: bool, key: str, message: str) -> None:
+    """Reject an impossible value of field `key` in a section's __post_init__."""
+    if not condition:
+        raise FieldError(key, message)
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (tuple, list):
+        return f"a list of {_type_name(get_args(tp)[0])}"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if tp is type(None):
+        return "null"
+    return {float: "a number", int: "an integer", str: "a string", bool: "true/false"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def _coerce(value: Any, tp: Any) -> Any:
+    """Return `value` as type `tp`, or raise TypeError. YAML ints are accepted as floats."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        if value in get_args(tp) and not isinstance(value, bool):
+            return value
+        raise TypeError
+    if origin in (typing.Union, types.UnionType):
+        for option in get_args(tp):
+            try:
+                return _coerce(value, option)
+            except TypeError:
+                continue
+        raise TypeError
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise TypeError
+        (item_type, *rest) = get_args(tp)
+        return tuple(_coerce(v, item_type) for v in value)
+    if tp is type(None):
+        if value is None:
+            return None
+        raise TypeError
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise TypeError
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise TypeError
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise TypeError
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise TypeError
+    raise TypeError
+
+
+def build_section(cls: type, values: Mapping[str, Any], source: str, section: str) -> Any:
+    """Build one section dataclass from a mapping, strictly."""
+    if not isinstance(values, Mapping):
+        raise ConfigError(source, section, f"must be a mapping of keys, got {type(values).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise ConfigError(
+                source, f"{section}.{key}", f"unknown key (known: {', '.join(sorted(fields))})"
+            )
+        try:
+            kwargs[key] = _coerce(value, hints[key])
+        except TypeError:
+            raise ConfigError(
+                source, f"{section}.{key}", f"must be {_type_name(hints[key])}, got {value!r}"
+            ) from None
+    try:
+        return cls(**kwargs)
+    except FieldError as err:
+        raise ConfigError(source, f"{section}.{err.key}", err.message) from None
+
+
+def _sections() -> dict[str, type]:
+    from auv_sil.sections import SECTIONS
+
+    return SECTIONS
+
+
+def _make_config_class() -> type:
+    sections = _sections()
+    return dataclasses.make_dataclass(
+        "Config",
+        [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
+        frozen=True,
+    )
+
+
+Config = _make_config_class()
+Config.__doc__ = "The whole resolved configuration: one attribute per section."
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Parse `section.key=value` (value as a YAML scalar or list)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError("--set", None, f"expected section.key=value, got {text!r}")
+    dotted, raw = text.split("=", 1)
+    section, key = dotted.strip().split(".", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as err:
+        raise ConfigError("--set", dotted, f"value is not valid YAML: {err}") from None
+    return section, key, value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Any:
+    """Load a YAML file (or only defaults when `path` is None) and apply `--set` overrides."""
+    source = str(path) if path is not None else "<defaults>"
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            text = Path(path).read_text()
+        except FileNotFoundError:
+            raise ConfigError(source, None, "file not found") from None
+        except OSError as err:
+            raise ConfigError(source, None, f"cannot read: {err.strerror}") from None
+        try:
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ConfigError(source, None, f"YAML syntax error: {err}") from None
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(source, None, "top level must be a mapping of sections")
+        data = {k: dict(v) if isinstance(v, dict) else v for k, v in loaded.items()}
+    sections = _sections()
+    for name in data:
+        if name not in sections:
+            raise ConfigError(source, str(name), f"unknown section (known: {', '.join(sections)})")
+    override_source: dict[str, str] = {}
+    for text in overrides:
+        section, key, value = parse_override(text)
+        if section not in sections:
+            raise ConfigError("--set", section, f"unknown section (known: {', '.join(sections)})")
+        if not isinstance(data.get(section, {}), dict):
+            data[section] = {}
+        data.setdefault(section, {})[key] = value
+        override_source[section] = f"{source} with --set"
+    built = {
+        name: build_section(cls, data.get(name, {}), override_source.get(name, source), name)
+        for name, cls in sections.items()
+    }
+    return Config(**built)
+
+
+def config_to_dict(config: Any) -> dict[str, dict[str, Any]]:
+    """The resolved config as plain data (for run directories and YAML dumps)."""
+
+    def plain(v: Any) -> Any:
+        return list(v) if isinstance(v, tuple) else v
+
+    return {
+        name: {k: plain(v) for k, v in dataclasses.asdict(getattr(config, name)).items()}
+        for name in _sections()
+    }
+
+
+def dump_config(config: Any, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))

@@ -1,0 +1,36 @@
+"""The `link` section: how the companion (bridge/learner) talks to a vehicle."""
+
+from dataclasses import dataclass
+
+from auv_sil.config import require
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """MAVLink identity and connection of the companion computer side."""
+
+    master: str = "udpin:127.0.0.1:14540"
+    """pymavlink connection string of the vehicle (CLI --master overrides)."""
+    system_id: int = 255
+    """Our system id; 255 because ArduPilot takes RC override only from MAV_GCS_SYSID."""
+    component_id: int = 191
+    """MAV_COMP_ID_ONBOARD_COMPUTER."""
+    heartbeat_timeout_s: float = 3.0
+    """Link is lost after this long without a vehicle heartbeat."""
+    connect_timeout_s: float = 30.0
+    """How long to wait for the first vehicle heartbeat."""
+    step_timeout_s: float = 0.05
+    """Lockstep: resend a SIM_STEP frame when its ack is this late (wall-clock s)."""
+    attitude_hz: float = 10.0
+    position_hz: float = 1.0
+    sim_state_hz: float = 10.0
+    """Requested stream rates (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+
+    def __post_init__(self) -> None:
+        for key in ("system_id",):
+            require(1 <= getattr(self, key) <= 255, key, "must be a MAVLink id in 1..255")
+        require(0 <= self.component_id <= 255, "component_id", "must be in 0..255")
+        for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s"):
+            require(getattr(self, key) > 0, key, "must be > 0")
+        for key in ("attitude_hz", "position_hz", "sim_state_hz"):
+            require(0 <= getattr(self, key) <= 200, key, "must be in [0, 200] Hz")
