@@ -1,0 +1,1 @@
+"""auv-sil: shared pieces of the stack (command line, configuration, MAVLink wire, geodesy)."""

@@ -1,0 +1,114 @@
+"""`auv-sil`: one command line for every process of the stack (see DESIGN.md's command line).
+
+Exit codes: 0 done, 2 bad input (config, arguments), 1 runtime failure. Commands that finish
+print a one-line JSON summary as the last line of stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+from typing import Any, Callable
+
+from auv_sil.config import ConfigError, load_config
+
+EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class BadInput(Exception):
+    """A user error that is not a config error (e.g. a bad connection string)."""
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="F", help="YAML scenario file (configs/line.yaml, ...)")
+    parser.add_argument("--set", dest="overrides", metavar="K=V", action="append", default=[],
+                        help="override a config key, e.g. --set vehicle.rudder_limit_deg=15")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def _sim_parser(sub: Any) -> None:
+    p = sub.add_parser("sim", help="run the vehicle simulator (the AUV and its autopilot)")
+    _common(p)
+    p.add_argument("--out", metavar="CONN", action="append",
+                   help="pymavlink connection string to serve (repeatable; default: sim.outputs, "
+                        "udpout:127.0.0.1:14540 and udpout:127.0.0.1:14550)")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="advance one step per SIM_STEP frame")
+    clock.add_argument("--speed", type=float, metavar="X", help="real time x this speed factor")
+    p.add_argument("--seed", type=int, help="seed of sensor noise and current (sim.seed)")
+    p.add_argument("--tlog", metavar="FILE", help="telemetry log path (sim.tlog; '' disables)")
+    p.add_argument("--max-steps", type=int, metavar="N", help="stop after N steps")
+    p.set_defaults(run=run_sim)
+
+
+def _sim_overrides(args: argparse.Namespace) -> list[str]:
+    extra = []
+    if args.lockstep:
+        extra.append("sim.clock=lockstep")
+    if args.speed is not None:
+        extra += ["sim.clock=realtime", f"sim.speed_factor={args.speed}"]
+    if args.seed is not None:
+        extra.append(f"sim.seed={args.seed}")
+    if args.tlog is not None:
+        extra.append(f"sim.tlog='{args.tlog}'")
+    return extra
+
+
+def run_sim(args: argparse.Namespace) -> dict[str, Any]:
+    from vehicle_sim.endpoint import VehicleEndpoint
+
+    config = load_config(args.config, args.overrides + _sim_overrides(args))
+    try:
+        endpoint = VehicleEndpoint(config, outputs=args.out)
+    except ConnectionError as err:
+        raise BadInput(str(err)) from None
+    _stop_on_signals(endpoint.stop)
+    logging.getLogger("vehicle_sim").info(
+        "serving %s (%s)", ", ".join(args.out or config.sim.outputs), config.sim.clock)
+    return endpoint.run(max_steps=args.max_steps)
+
+
+def _stop_on_signals(stop: Callable[[], None]) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="auv-sil", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _sim_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        summary = args.run(args)
+    except ConfigError as err:
+        print(f"auv-sil {args.command}: config error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BadInput as err:
+        print(f"auv-sil {args.command}: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return EXIT_RUNTIME
+    except Exception as err:  # a runtime failure: say what, exit 1
+        logging.getLogger("auv_sil").exception("%s failed", args.command)
+        print(f"auv-sil {args.command}: failed: {err}", file=sys.stderr)
+        return EXIT_RUNTIME
+    if summary is not None:
+        print(json.dumps(summary), flush=True)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The MAVLink wire shared by every process: pymavlink in MAVLink 2, and our protocol constants.
+
+Import pymavlink through this module: MAVLINK20 must be set before mavutil is first imported,
+or pymavlink speaks MAVLink 1 (no signing, no extension fields).
+
+Simulation-only commands use the standard user command ids of common.xml (no custom dialect):
+
+* ``MAV_CMD_SIM_STEP`` = MAV_CMD_USER_1 (31010), the lockstep control frame.
+  param1: frame number n (the step to advance to; exact up to 2**24), param2: rudder command,
+  normalised -1..1 (positive = starboard), or NaN to keep the setpoint from RC override /
+  DO_SET_SERVO / MANUAL_CONTROL / DO_SET_ACTUATOR. The simulator advances one control period only
+  when n is one past its last step; when n equals its last step it re-sends that step's telemetry
+  (a retry after loss). Either way it answers with telemetry and then COMMAND_ACK with
+  result_param2 = its step number, so duplicates and reordering never step twice or skip.
+* ``MAV_CMD_SIM_RESET`` = MAV_CMD_USER_2 (31011), the episode reset.
+  param1/param2: north/east (m, local NED), param3: heading (deg), param4: speed (m/s),
+  param5: reset id (a repeated id is acknowledged but not applied again), param6: 1 = force
+  (allowed while armed in real time). Refused with MAV_RESULT_DENIED when armed in real time.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+MAV_CMD_SIM_STEP = mavlink.MAV_CMD_USER_1
+MAV_CMD_SIM_RESET = mavlink.MAV_CMD_USER_2
+
+PWM_IGNORE = 65535  # RC_CHANNELS_OVERRIDE: leave this channel alone
+PWM_RELEASE = 0  # RC_CHANNELS_OVERRIDE: hand the channel back to the RC receiver
+MANUAL_CONTROL_INVALID = 0x7FFF  # MANUAL_CONTROL: axis not used
+
+__all__ = ["mavutil", "mavlink", "MAV_CMD_SIM_STEP", "MAV_CMD_SIM_RESET", "PWM_IGNORE",
+           "PWM_RELEASE", "MANUAL_CONTROL_INVALID", "encoder", "connect"]
+
+
+def encoder(system_id: int, component_id: int) -> mavlink.MAVLink:
+    """A MAVLink 2 packer with its own sequence numbers (no file: call msg.pack(encoder))."""
+    mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    mav.robust_parsing = True
+    return mav
+
+
+def connect(connection: str, system_id: int, component_id: int):
+    """Open a pymavlink connection string (udpin:/udpout:/tcp:/serial) in MAVLink 2."""
+    try:
+        conn = mavutil.mavlink_connection(
+            connection, source_system=system_id, source_component=component_id, autoreconnect=True
+        )
+    except (OSError, ValueError) as err:
+        raise ConnectionError(f"cannot open MAVLink connection {connection!r}: {err}") from err
+    conn.mav.robust_parsing = True
+    return conn
+
+
+def is_datagram_link(conn) -> bool:
+    """True for UDP links, where each datagram must parse on its own."""
+    return isinstance(conn, mavutil.mavudp)
+
+
+def read_messages(conn) -> tuple[list, int, bool]:
+    """Read one datagram (UDP) or what is waiting (stream links) and parse it.
+
+    Returns (messages, bad_frames, more): BAD_DATA frames are counted, not returned. On UDP a
+    datagram is parsed on its own: a truncated frame at its end is dropped and counted instead of
+    swallowing the start of the next datagram. `more` is False when nothing was waiting.
+    """
+    if not is_datagram_link(conn):
+        msg = conn.recv_msg()
+        if msg is None:
+            return [], 0, False
+        return ([], 1, True) if msg.get_type() == "BAD_DATA" else ([msg], 0, True)
+    data = conn.recv()
+    if not data:
+        return [], 0, False
+    parser = conn.mav
+    try:
+        parsed = parser.parse_buffer(data) or []
+    except Exception:  # robust_parsing makes this rare; a datagram must never kill the loop
+        parsed = []
+        leftover = True
+    else:
+        leftover = parser.buf_len() > 0
+    if leftover:
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+        parser.have_prefix_error = False
+    good = [m for m in parsed if m.get_type() != "BAD_DATA"]
+    return good, len(parsed) - len(good) + int(leftover), True
