@@ -71,6 +71,25 @@ def run_sim(args: argparse.Namespace) -> dict[str, Any]:
     return endpoint.run(max_steps=args.max_steps)
 
 
+def _follow_parser(sub: Any) -> None:
+    p = sub.add_parser("follow", help="follow the path with a classic controller through the bridge")
+    _common(p)
+    p.add_argument("--master", metavar="CONN", help="vehicle connection (link.master, udpin:127.0.0.1:14540)")
+    p.add_argument("--controller", default="los-pid", choices=["los-pid"])
+    p.add_argument("--episodes", type=int, default=1, metavar="N")
+    p.add_argument("--tlog", metavar="FILE", help="the bridge's telemetry log (off by default)")
+    p.set_defaults(run=run_follow)
+
+
+def run_follow(args: argparse.Namespace) -> dict[str, Any]:
+    from autopilot_bridge.follow import run_follow as follow
+
+    if args.episodes < 1:
+        raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
+    config = load_config(args.config, args.overrides)
+    return follow(config, args.master, args.episodes, args.tlog)
+
+
 def _stop_on_signals(stop: Callable[[], None]) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -83,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="auv-sil", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _sim_parser(sub)
+    _follow_parser(sub)
     return parser
 
 

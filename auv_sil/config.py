@@ -129,17 +129,28 @@ def _sections() -> dict[str, type]:
     return SECTIONS
 
 
-def _make_config_class() -> type:
-    sections = _sections()
-    return dataclasses.make_dataclass(
-        "Config",
-        [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in sections.items()],
-        frozen=True,
-    )
+_config_class: type | None = None
 
 
-Config = _make_config_class()
-Config.__doc__ = "The whole resolved configuration: one attribute per section."
+def config_class() -> type:
+    """The `Config` dataclass: one field per section. Built on first use, because the section
+    modules import `require` from this module (an import-time build would be circular)."""
+    global _config_class
+    if _config_class is None:
+        _config_class = dataclasses.make_dataclass(
+            "Config",
+            [(name, cls, dataclasses.field(default_factory=cls)) for name, cls in _sections().items()],
+            frozen=True,
+        )
+        _config_class.__doc__ = "The whole resolved configuration: one attribute per section."
+        _config_class.__module__ = __name__
+    return _config_class
+
+
+def __getattr__(name: str) -> Any:
+    if name == "Config":
+        return config_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -192,7 +203,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         name: build_section(cls, data.get(name, {}), override_source.get(name, source), name)
         for name, cls in sections.items()
     }
-    return Config(**built)
+    return config_class()(**built)
 
 
 def config_to_dict(config: Any) -> dict[str, dict[str, Any]]:

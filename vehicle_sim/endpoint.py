@@ -301,9 +301,9 @@ class VehicleEndpoint:
         self.ack(msg.command, ACCEPTED, msg)
 
     def cmd_sim_step(self, msg: Any, p: list[float]) -> None:
-        if not self.lockstep:
-            self.counters["denied_command"] += 1
-            self.ack(msg.command, DENIED, msg, self.world.step_count)
+        if not self.lockstep:  # UNSUPPORTED (not DENIED) tells a controller we run in real time
+            self.counters["unsupported_command"] += 1
+            self.ack(msg.command, UNSUPPORTED, msg, self.world.step_count)
             return
         frame, rudder = p[0], p[1]
         if frame == self.world.step_count + 1:

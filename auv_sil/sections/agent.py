@@ -1,8 +1,127 @@
-"""The `agent` config section (placeholder: filled in by the part that owns it)."""
+"""The `agent` section: the DQN agents (DQNE / DQNH / DQNHE), replay, exploration, human credit.
 
-from dataclasses import dataclass
+Three fields are set by a *preset* unless given explicitly: `loss`, `double_dqn` and
+`max_grad_norm` default to None, meaning "from the preset". `AgentConfig.resolved()` is the one
+place that fills them in; the agent only ever reads a resolved config.
+
+    preset    loss   double_dqn  max_grad_norm
+    paper     mse    false       0 (off)        Mnih et al. 2015 as the paper describes it
+    improved  huber  true        10             Double DQN + Huber + clipping (SB3-style)
+
+An explicit value always wins over the preset, e.g. `--set agent.preset=paper --set
+agent.loss=huber` is the paper's agent with a Huber loss.
+"""
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+from auv_sil.config import require
+
+PRESETS: dict[str, dict[str, object]] = {
+    "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0},
+    "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0},
+}
+"""Values of the preset-controlled fields, per preset."""
+
+REWARD_SOURCES: dict[str, str] = {"dqne": "env", "dqnh": "human", "dqnhe": "both"}
+"""Which replay reward column(s) each agent kind learns from (both: env + human, summed)."""
 
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """Settings of the agent part."""
+    """DQN with experience replay, a hard-copied target network and epsilon-greedy exploration.
+
+    Defaults are tuned for ~100 episodes of ~1,000 steps at 10 Hz (REFERENCE.md): learn from the
+    first episode, one update per step, a small network and a fast episode-based epsilon decay.
+    """
+
+    kind: Literal["dqne", "dqnh", "dqnhe"] = "dqne"
+    """Reward source: dqne environment reward, dqnh human reward, dqnhe both summed."""
+    preset: Literal["paper", "improved"] = "improved"
+    """Defaults of loss / double_dqn / max_grad_norm (see the module docstring)."""
+    loss: Literal["mse", "huber"] | None = None
+    """TD loss; None: from the preset. huber is smooth L1 with delta 1."""
+    double_dqn: bool | None = None
+    """Double DQN targets (online net picks a', target net values it); None: from the preset."""
+    max_grad_norm: float | None = None
+    """Clip the gradient's global L2 norm to this (0: no clipping); None: from the preset."""
+
+    rudder_actions_deg: tuple[float, ...] = (-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0)
+    """The discrete action set: rudder angles, deg (positive turns to starboard)."""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the Q-network MLP (ReLU)."""
+    learning_rate: float = 1e-3
+    """Adam step size."""
+    gamma: float = 0.95
+    """Discount factor (0.95: a ~2 s horizon at 10 Hz, as the prototype in REFERENCE.md used)."""
+    batch_size: int = 64
+    """Transitions per gradient step."""
+    replay_capacity: int = 100_000
+    """Replay buffer size, transitions (the oldest are overwritten)."""
+    learning_starts: int = 200
+    """No gradient step until the buffer holds this many transitions (and at least batch_size)."""
+    train_every: int = 1
+    """One gradient step every this many environment steps."""
+    target_update_steps: int = 200
+    """Hard-copy the online network into the target network every this many gradient steps."""
+    epsilon_start: float = 1.0
+    """Exploration rate in episode 0."""
+    epsilon_end: float = 0.05
+    """Exploration rate from episode `epsilon_decay_episodes` on."""
+    epsilon_decay_episodes: int = 20
+    """Linear decay from start to end over this many episodes (0: epsilon_end throughout).
+    Episode-based, not step-based: random rudder ends episodes early, so a step count would
+    reach the floor late and unevenly (REFERENCE.md)."""
+    seed: int = 0
+    """Seed of network initialisation, exploration and replay sampling."""
+
+    human_credit: Literal["step", "window"] = "step"
+    """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
+    transition whose action was executing at t_h (right when the stamp names the judged moment,
+    as the simulated trainer's does). window: spread over the transitions executing in
+    [t_h - max, t_h - min] of human_delay_window_s, weighted by overlap (Deep TAMER)."""
+    human_delay_window_s: tuple[float, float] = (0.2, 1.0)
+    """(min, max) reaction delay, s, of a human pressing a key after the behaviour judged
+    (window credit only; TAMER: mean ~0.56 s; Deep TAMER: Uniform[0.2, 4] s)."""
+    human_credit_history_s: float = 10.0
+    """How long step times are kept for crediting; older human rewards are refused as too old."""
+
+    def __post_init__(self) -> None:
+        actions = self.rudder_actions_deg
+        require(len(actions) >= 1, "rudder_actions_deg", "must list at least one rudder angle")
+        require(len(set(actions)) == len(actions), "rudder_actions_deg", f"has duplicates: {list(actions)}")
+        require(all(abs(a) <= 45 for a in actions), "rudder_actions_deg", f"angles must be in [-45, 45] deg, got {list(actions)}")
+        require(len(self.hidden_sizes) >= 1, "hidden_sizes", "must list at least one layer")
+        require(all(h >= 1 for h in self.hidden_sizes), "hidden_sizes", f"widths must be >= 1, got {list(self.hidden_sizes)}")
+        require(0 < self.learning_rate <= 1, "learning_rate", f"must be in (0, 1], got {self.learning_rate}")
+        require(0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
+        require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
+        require(self.replay_capacity >= 1, "replay_capacity", f"must be >= 1, got {self.replay_capacity}")
+        require(self.batch_size <= self.replay_capacity, "batch_size",
+                f"must be <= replay_capacity ({self.replay_capacity}), got {self.batch_size}")
+        require(0 <= self.learning_starts <= self.replay_capacity, "learning_starts",
+                f"must be in [0, replay_capacity], got {self.learning_starts}")
+        require(self.train_every >= 1, "train_every", f"must be >= 1, got {self.train_every}")
+        require(self.target_update_steps >= 1, "target_update_steps", f"must be >= 1, got {self.target_update_steps}")
+        for key in ("epsilon_start", "epsilon_end"):
+            require(0 <= getattr(self, key) <= 1, key, f"must be in [0, 1], got {getattr(self, key)}")
+        require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")
+        require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
+        require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
+        window = self.human_delay_window_s
+        require(len(window) == 2 and 0 <= window[0] <= window[1], "human_delay_window_s",
+                f"must be [min, max] with 0 <= min <= max, got {list(window)}")
+        require(self.human_credit_history_s > 0, "human_credit_history_s", "must be > 0")
+        require(self.human_credit_history_s >= window[-1], "human_credit_history_s",
+                "must be >= the max of human_delay_window_s")
+
+    @property
+    def reward_source(self) -> str:
+        """Replay reward column(s) for this kind: 'env', 'human' or 'both'."""
+        return REWARD_SOURCES[self.kind]
+
+    def resolved(self) -> "AgentConfig":
+        """This config with every preset-controlled field (None) filled in from `preset`."""
+        preset = PRESETS[self.preset]
+        filled = {key: value for key, value in preset.items() if getattr(self, key) is None}
+        return replace(self, **filled)

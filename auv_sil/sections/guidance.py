@@ -31,6 +31,12 @@ class GuidanceConfig:
     reference_point: Literal["paper", "nearest"] = "paper"
     """P for d and c_d: paper = the path point at the vehicle's along-axis coordinate (the
     paper's definition); nearest = the true nearest point (the same for lines and polylines)."""
+    extended_state: bool = False
+    """Add yaw rate and rudder angle to the paper's RL state (reported separately)."""
+    pid_kp: float = 1.0
+    pid_ki: float = 0.0
+    pid_kd: float = 0.6
+    """LOS+PID baseline (`auv-sil follow`): rudder = kp*(c_d - c) + ki*integral - kd*yaw_rate (rad, s)."""
 
     def __post_init__(self) -> None:
         require(math.isfinite(self.lookahead_m) and self.lookahead_m > 0, "lookahead_m",

@@ -1,6 +1,7 @@
 """The `link` section: how the companion (bridge/learner) talks to a vehicle."""
 
 from dataclasses import dataclass
+from typing import Literal
 
 from auv_sil.config import require
 
@@ -25,6 +26,16 @@ class LinkConfig:
     position_hz: float = 1.0
     sim_state_hz: float = 10.0
     """Requested stream rates (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+    position_source: Literal["global_position_int", "local_position_ned"] = "global_position_int"
+    """Which message feeds position fixes to the EKF (every autopilot sends GLOBAL_POSITION_INT)."""
+    origin_lat_deg: float = 36.0
+    origin_lon_deg: float = 120.5
+    origin_alt_m: float = 0.0
+    """Local NED origin used when the vehicle does not answer GPS_GLOBAL_ORIGIN."""
+    control_period_s: float = 0.1
+    """Real time: the bridge acts every this much vehicle time (lockstep: one simulator step)."""
+    max_time_skew_s: float = 5.0
+    """Telemetry stamped further than this ahead of the newest vehicle time is refused."""
 
     def __post_init__(self) -> None:
         for key in ("system_id",):
@@ -32,5 +43,9 @@ class LinkConfig:
         require(0 <= self.component_id <= 255, "component_id", "must be in 0..255")
         for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s"):
             require(getattr(self, key) > 0, key, "must be > 0")
+        require(-90 <= self.origin_lat_deg <= 90, "origin_lat_deg", "must be in [-90, 90]")
+        require(-180 <= self.origin_lon_deg <= 180, "origin_lon_deg", "must be in [-180, 180]")
+        require(0.01 <= self.control_period_s <= 2.0, "control_period_s", "must be in [0.01, 2] s")
+        require(self.max_time_skew_s > 0, "max_time_skew_s", "must be > 0")
         for key in ("attitude_hz", "position_hz", "sim_state_hz"):
             require(0 <= getattr(self, key) <= 200, key, "must be in [0, 200] Hz")

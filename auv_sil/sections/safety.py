@@ -1,8 +1,25 @@
-"""The `safety` config section (placeholder: filled in by the part that owns it)."""
+"""The `safety` section: limits the bridge enforces before anything reaches a vehicle."""
 
 from dataclasses import dataclass
+
+from auv_sil.config import require
 
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Settings of the safety part."""
+    """Nothing the learner asks can bypass these."""
+
+    max_rudder_deg: float = 20.0
+    """Largest rudder angle sent, deg."""
+    max_rudder_rate_deg_s: float = 200.0
+    """Largest change of the commanded angle per second, deg/s."""
+    geofence_cross_track_m: float = 60.0
+    """Leaving this distance from the path stops control and hands the vehicle back."""
+    geofence_radius_m: float = 2000.0
+    """Leaving this distance from the origin does the same."""
+
+    def __post_init__(self) -> None:
+        require(0 < self.max_rudder_deg <= 45, "max_rudder_deg", f"must be in (0, 45], got {self.max_rudder_deg}")
+        require(self.max_rudder_rate_deg_s > 0, "max_rudder_rate_deg_s", "must be > 0")
+        require(self.geofence_cross_track_m > 0, "geofence_cross_track_m", "must be > 0")
+        require(self.geofence_radius_m > 0, "geofence_radius_m", "must be > 0")

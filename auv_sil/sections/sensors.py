@@ -16,15 +16,15 @@ class SensorsConfig:
     yaw_rate_bias_deg_h: float = 1.0
     """Constant gyro bias, deg/h."""
     position_rate_hz: float = 1.0
-    """Position fixes (USBL / DVL-aided INS) per second."""
+    """Position fixes (USBL / DVL-aided INS) per second, on a fixed grid from the first reading."""
     position_noise_m: float = 1.0
     """Position fix noise per axis, 1 sigma, m."""
     position_outlier_probability: float = 0.05
     """Probability that a fix is an outlier."""
     position_outlier_m: float = 20.0
-    """Outlier error scale per axis, 1 sigma, m."""
+    """Outlier error per axis, 1 sigma, m (replaces position_noise_m in an outlier fix)."""
     position_dropout_probability: float = 0.05
-    """Probability that a due fix is missing."""
+    """Probability that a due fix is missing (dropped out)."""
     velocity_noise_m_s: float = 0.02
     """DVL velocity noise per axis, 1 sigma, m/s."""
     depth_noise_m: float = 0.1

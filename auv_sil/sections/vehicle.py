@@ -10,13 +10,12 @@ from auv_sil.config import require
 class VehicleConfig:
     """REMUS 100-class AUV in the horizontal plane (surge, sway, yaw).
 
-    Sign convention (all models): a positive rudder angle turns the vehicle to starboard, i.e.
-    makes the heading (from north, clockwise) increase. Prestero's published coefficients turn
-    to port for a positive angle; vehicle_sim flips his rudder sign so all models agree.
+    The models and the rudder sign convention are documented in `vehicle_sim.dynamics`.
     """
 
     model: Literal["fossen", "prestero", "nomoto"] = "fossen"
-    """fossen: Fossen's remus100 (default); prestero: Prestero 2001; nomoto: 1st-order yaw."""
+    """fossen: Fossen's remus100 (default, ~20 m turning radius at 15 deg rudder); prestero:
+    Prestero 2001 (~6 m, unstable in yaw on a straight run); nomoto: 1st-order yaw (U / (K delta))."""
     rudder_limit_deg: float = 20.0
     """Mechanical rudder limit, +-deg (Fossen's MATLAB remus100: 20 deg)."""
     rudder_time_constant_s: float = 0.1
@@ -24,9 +23,10 @@ class VehicleConfig:
     rudder_rate_limit_deg_s: float = 40.0
     """Servo slew-rate limit, deg/s."""
     cruise_speed: float = 1.5
-    """Surge speed, m/s, that the propeller holds on a straight run."""
+    """Speed through the water, m/s, that the propeller holds on a straight run."""
     nomoto_gain: float = 0.3
-    """Nomoto K, 1/s: steady yaw rate per rad of rudder at cruise speed (nomoto model only)."""
+    """Nomoto K, 1/s: steady yaw rate per rad of rudder at cruise speed (nomoto model only).
+    Fossen's model gives 0.38 at 5 deg, 0.28 at 15 deg rudder (1.5 m/s)."""
     nomoto_time_constant_s: float = 0.7
     """Nomoto T, s (nomoto model only)."""
     integration_step_s: float = 0.01

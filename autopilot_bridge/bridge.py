@@ -1,0 +1,172 @@
+"""The bridge: one vehicle link -> estimated state -> path-following features and reward, and a
+rudder angle -> the messages the vehicle takes, inside the safety limits.
+
+The data path: link (MAVLink) -> intake (plausibility) -> EKF -> path + LOS guidance -> RL state
+and reward (`Observation`); angle -> safety -> profile -> link. In lockstep each `step()` advances
+the simulator exactly one control period; in real time it waits one control period of vehicle time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from auv_sil.geodesy import GeodeticOrigin
+from auv_sil.mav import mavlink
+from auv_sil.tlog import TlogWriter
+from autopilot_bridge.estimator import NavEstimate, NavigationEKF
+from autopilot_bridge.features import state_and_reward
+from autopilot_bridge.geometry import wrap_angle
+from autopilot_bridge.guidance import LosGuidance, select_course
+from autopilot_bridge.intake import TelemetryIntake, Truth
+from autopilot_bridge.link import LinkError, VehicleLink
+from autopilot_bridge.paths import Path, make_path
+from autopilot_bridge.profiles import make_profile
+from autopilot_bridge.safety import SafetyGuard
+
+
+@dataclass
+class Observation:
+    """Everything the learner and the displays need about one control step."""
+
+    time_s: float
+    state: np.ndarray
+    reward: float
+    d: float
+    """The paper's signed distance to P, m (+ = vehicle to starboard of the path)."""
+    cross_track: float
+    """Signed distance to the nearest path point (estimated), m."""
+    course: float
+    desired_course: float
+    course_error: float
+    """wrap(c_d - c), rad."""
+    target: tuple[float, float]
+    """The LOS point S (north, east)."""
+    point: tuple[float, float]
+    """The paper's P (north, east)."""
+    estimate: NavEstimate
+    truth: Truth | None
+    truth_cross_track: float | None
+    finished: bool
+    breach: str | None
+
+
+class Bridge:
+    """Companion-computer view of one vehicle for path following."""
+
+    def __init__(self, config, master: str | None = None, tlog_path: str | None = None,
+                 path: Path | None = None):
+        self.config = config
+        self.link = VehicleLink(config.link, master, TlogWriter(tlog_path))
+        self.ekf = NavigationEKF(config.estimator)
+        self.origin = GeodeticOrigin(config.link.origin_lat_deg, config.link.origin_lon_deg,
+                                     config.link.origin_alt_m)
+        self.intake = TelemetryIntake(self.ekf, self.origin, config.link.position_source,
+                                      config.link.max_time_skew_s)
+        self.link.listeners.append(self._on_message)
+        self.path = path or make_path(config.path)
+        self.guidance = LosGuidance.from_config(config.guidance)
+        self.safety = SafetyGuard(config.safety)
+        self.profile = make_profile(config.profile, self.link)
+        self.lockstep = False
+        self.rudder_rad = 0.0
+        self.reset_count = 0
+        self.last: Observation | None = None
+
+    def _on_message(self, msg) -> None:
+        if msg.get_type() == "GPS_GLOBAL_ORIGIN":
+            self.origin = GeodeticOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000)
+            self.intake.origin = self.origin
+        self.intake.feed(msg)
+
+    # ----------------------------------------------------------------- session
+    def connect(self, arm: bool = True) -> None:
+        """Wait for the vehicle, learn its clock mode, request streams and the origin, arm."""
+        self.link.wait_vehicle()
+        ack = self.link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN])
+        if ack.result == mavlink.MAV_RESULT_ACCEPTED:
+            self.link.poll(0.2)
+        step_ack = self.link.command(mavlink.MAV_CMD_USER_1, [-1.0, math.nan])
+        self.lockstep = step_ack.result == mavlink.MAV_RESULT_DENIED
+        self.link.frame = step_ack.result_param2
+        self.link.request_streams()
+        if arm:
+            self.link.arm(True)
+
+    def close(self) -> None:
+        try:
+            self.profile.release()
+        finally:
+            self.link.close()
+
+    # ----------------------------------------------------------------- episodes
+    def begin_episode(self, north: float, east: float, heading: float, speed: float) -> Observation:
+        """Place the simulated vehicle, restart the estimator there, return the first observation."""
+        self.reset_count += 1
+        self.link.command_ok(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
+                                                      float(self.reset_count), 0.0 if self.lockstep else 1.0],
+                             "SIM_RESET")
+        if not self.lockstep:
+            self.link.poll(0.05)
+        t = self.intake.vehicle_time_s or 0.0
+        self.ekf.initialize(t, north, east, heading, speed)
+        self.guidance.reset()
+        self.safety.reset()
+        self.rudder_rad = 0.0
+        self.last = None
+        return self.observe(t)
+
+    # ----------------------------------------------------------------- control
+    def step(self, rudder_rad: float) -> Observation:
+        """Send a rudder angle (after the safety limits) and return the next observation."""
+        period = self.config.link.control_period_s if not self.lockstep else None
+        dt = period or self._sim_period()
+        self.rudder_rad = self.safety.limit(rudder_rad, dt)
+        start = self.intake.vehicle_time_s or 0.0
+        if self.lockstep:
+            self.link.step(self.profile.normalised(self.rudder_rad))
+        else:
+            self.profile.command(self.rudder_rad)
+            while (self.intake.vehicle_time_s or 0.0) < start + period - 1e-6:
+                self.link.poll(0.02)
+                self.profile.keepalive()
+                if not self.link.link_up:
+                    raise LinkError("link lost while waiting for telemetry")
+        return self.observe(self.intake.vehicle_time_s or start, dt)
+
+    def _sim_period(self) -> float:
+        return self.config.link.control_period_s
+
+    def stop_control(self, why: str) -> None:
+        """Safety stop: centre the rudder and hand control back."""
+        self.rudder_rad = 0.0
+        if self.lockstep:
+            return
+        self.profile.command(0.0)
+        self.profile.release()
+
+    def observe(self, time_s: float, dt: float = 0.0) -> Observation:
+        est = self.ekf.estimate(time_s)
+        cfg = self.config
+        vn = est.speed_over_ground * math.cos(est.course_over_ground)
+        ve = est.speed_over_ground * math.sin(est.course_over_ground)
+        course = select_course(cfg.guidance.course_source, est.heading, vn, ve,
+                               cfg.guidance.min_speed_for_course_m_s)
+        out = self.guidance.update(self.path, est.north, est.east, dt)
+        state, reward = state_and_reward(
+            cfg.path.task, self.path, out.point, out.desired_course, course,
+            extended=cfg.guidance.extended_state, yaw_rate=est.yaw_rate, rudder=self.rudder_rad)
+        nearest = self.path.nearest_point(est.north, est.east)
+        truth = self.intake.truth
+        truth_xte = self.path.nearest_point(truth.north, truth.east).signed_distance if truth else None
+        obs = Observation(
+            time_s=time_s, state=state, reward=reward, d=out.point.signed_distance,
+            cross_track=nearest.signed_distance, course=course, desired_course=out.desired_course,
+            course_error=wrap_angle(out.desired_course - course), target=out.target,
+            point=(out.point.north, out.point.east), estimate=est, truth=truth,
+            truth_cross_track=truth_xte, finished=self.path.is_finished(est.north, est.east),
+            breach=self.safety.breach(nearest.signed_distance, est.north, est.east))
+        self.last = obs
+        return obs

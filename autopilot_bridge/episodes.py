@@ -1,0 +1,49 @@
+"""Episode start poses and termination, shared by `follow` and `learn`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from auv_sil.sections.episode import EpisodeConfig
+from autopilot_bridge.geometry import wrap_angle
+from autopilot_bridge.paths import Path
+
+
+@dataclass(frozen=True)
+class StartPose:
+    north: float
+    east: float
+    heading: float
+    speed: float
+    offset_m: float
+    """Signed lateral offset from the path start (+ = starboard)."""
+
+
+def start_pose(path: Path, cfg: EpisodeConfig, rng: np.random.Generator) -> StartPose:
+    """A pose beside the path start: lateral offset in [min, max] (random side), heading error."""
+    offset = float(rng.uniform(cfg.start_offset_min_m, cfg.start_offset_max_m))
+    side = rng.random()  # always drawn, so the sequence does not depend on random_side
+    if cfg.random_side and side < 0.5:
+        offset = -offset
+    start = path.paper_point(*path.start)
+    course = start.tangent_course
+    north = start.north - offset * math.sin(course)
+    east = start.east + offset * math.cos(course)
+    heading = wrap_angle(course + math.radians(cfg.start_heading_error_deg))
+    return StartPose(north, east, heading, cfg.start_speed, offset)
+
+
+def termination(d: float, finished: bool, steps: int, cfg: EpisodeConfig, breach: str | None) -> str | None:
+    """Why the episode ends now (the paper's ifend), or None. 'step_limit' is a truncation."""
+    if breach is not None:
+        return "geofence"
+    if finished:
+        return "path_end"
+    if abs(d) > cfg.corridor_m:
+        return "corridor"
+    if steps >= cfg.max_steps:
+        return "step_limit"
+    return None

@@ -1,0 +1,101 @@
+"""Telemetry intake: vehicle messages -> EKF measurements, after plausibility checks.
+
+Garbage never reaches the features: non-finite fields, impossible coordinates and time stamps far
+ahead of the vehicle clock are refused and counted here; outliers and late data are the EKF's
+job (gating, timestamps). Ground truth (SIM_STATE) is kept apart for evaluation only.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from auv_sil.geodesy import GeodeticOrigin
+from autopilot_bridge.estimator import NavigationEKF
+
+
+@dataclass
+class Truth:
+    """Ground truth from SIM_STATE (evaluation only; a real vehicle has none)."""
+
+    time_s: float
+    north: float
+    east: float
+    heading: float
+    velocity_north: float
+    velocity_east: float
+
+
+class TelemetryIntake:
+    """Feeds ATTITUDE and position messages to the EKF; tracks the vehicle clock."""
+
+    def __init__(self, ekf: NavigationEKF, origin: GeodeticOrigin, position_source: str,
+                 max_time_skew_s: float):
+        self.ekf, self.origin = ekf, origin
+        self.position_type = "GLOBAL_POSITION_INT" if position_source == "global_position_int" else "LOCAL_POSITION_NED"
+        self.max_time_skew_s = max_time_skew_s
+        self.vehicle_time_s: float | None = None  # newest ATTITUDE time seen
+        self.truth: Truth | None = None
+        self.refused: collections.Counter[str] = collections.Counter()
+        self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
+        self.last_rudder_pwm: int | None = None
+
+    def _plausible_time(self, time_s: float) -> bool:
+        if self.vehicle_time_s is not None and time_s > self.vehicle_time_s + self.max_time_skew_s:
+            self.refused["time_ahead"] += 1
+            return False
+        return True
+
+    def feed(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "ATTITUDE":
+            self._attitude(msg)
+        elif kind == self.position_type:
+            self._position(msg)
+        elif kind == "SIM_STATE":
+            self._truth(msg)
+        elif kind == "SERVO_OUTPUT_RAW":
+            self.last_rudder_pwm = msg.servo1_raw
+
+    def _attitude(self, msg: Any) -> None:
+        t = msg.time_boot_ms / 1000.0
+        if not (math.isfinite(msg.yaw) and math.isfinite(msg.yawspeed)) or abs(msg.yaw) > 7:
+            self.refused["attitude_invalid"] += 1
+            return
+        if not self._plausible_time(t):
+            return
+        if self.vehicle_time_s is None or t > self.vehicle_time_s:
+            self.vehicle_time_s = t
+        if self.ekf.initialized:
+            self.ekf.update_heading(t, msg.yaw)
+            self.ekf.update_yaw_rate(t, msg.yawspeed)
+
+    def _position(self, msg: Any) -> None:
+        t = msg.time_boot_ms / 1000.0
+        if msg.get_type() == "GLOBAL_POSITION_INT":
+            if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7) or (msg.lat == 0 and msg.lon == 0):
+                self.refused["position_invalid"] += 1
+                return
+            north, east = self.origin.from_degE7(msg.lat, msg.lon)
+            vn, ve = msg.vx / 100.0, msg.vy / 100.0
+        else:
+            north, east, vn, ve = msg.x, msg.y, msg.vx, msg.vy
+        if not all(math.isfinite(v) for v in (north, east, vn, ve)) or max(abs(vn), abs(ve)) > 20:
+            self.refused["position_invalid"] += 1
+            return
+        if not self._plausible_time(t):
+            return
+        if self.last_position_fix is not None and self.last_position_fix[0] == t:
+            return  # the same fix re-sent at a higher stream rate
+        self.last_position_fix = (t, north, east)
+        if self.ekf.initialized:
+            self.ekf.update_velocity(t, vn, ve)
+            self.ekf.update_position(t, north, east)
+
+    def _truth(self, msg: Any) -> None:
+        if msg.lat_int == 0 and msg.lon_int == 0:
+            return
+        north, east = self.origin.from_degE7(msg.lat_int, msg.lon_int)
+        self.truth = Truth(self.vehicle_time_s or 0.0, north, east, msg.yaw, msg.vn, msg.ve)

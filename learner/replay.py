@@ -1,0 +1,129 @@
+"""Experience replay with separate environment and human reward columns.
+
+Human reward arrives late (the trainer reacts, the key press crosses the link), so it is not
+frozen into a transition when the transition is stored: `add_human_reward` patches it in
+afterwards, and `sample` sums the columns the agent learns from at sample time.
+
+Every transition gets a `transition_id` that keeps increasing when the ring buffer wraps, so a
+patch aimed at a transition that has since been overwritten is detected and refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+RewardSource = Literal["env", "human", "both"]
+
+
+@dataclass(frozen=True)
+class ReplayBatch:
+    """A sampled minibatch, as numpy arrays with a leading batch axis."""
+
+    states: np.ndarray  # (B, state_dim) float32
+    actions: np.ndarray  # (B,) int64
+    rewards: np.ndarray  # (B,) float32, from the requested reward source
+    next_states: np.ndarray  # (B, state_dim) float32
+    dones: np.ndarray  # (B,) float32, 1.0 where the episode terminated (no bootstrap)
+    transition_ids: np.ndarray  # (B,) int64
+
+
+class ReplayBuffer:
+    """A ring buffer of (state, action, env_reward, human_reward, next_state, done)."""
+
+    def __init__(self, capacity: int, state_dim: int, seed: int | np.random.SeedSequence = 0):
+        if capacity < 1 or state_dim < 1:
+            raise ValueError(f"capacity and state_dim must be >= 1, got {capacity}, {state_dim}")
+        self.capacity, self.state_dim = capacity, state_dim
+        self.states = np.zeros((capacity, state_dim), dtype=np.float32)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.env_rewards = np.zeros(capacity, dtype=np.float32)
+        self.human_rewards = np.zeros(capacity, dtype=np.float32)
+        self.next_states = np.zeros((capacity, state_dim), dtype=np.float32)
+        self.dones = np.zeros(capacity, dtype=np.float32)
+        self.next_id = 0  # id of the next transition added; slot = id % capacity
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return min(self.next_id, self.capacity)
+
+    def add(self, state: Any, action: int, env_reward: float, next_state: Any, done: bool,
+            human_reward: float = 0.0) -> int:
+        """Store one transition; return its transition_id. `done` means terminated: a step cap
+        (truncation) should pass done=False so the target still bootstraps."""
+        slot = self.next_id % self.capacity
+        self.states[slot] = state
+        self.actions[slot] = action
+        self.env_rewards[slot] = env_reward
+        self.human_rewards[slot] = human_reward
+        self.next_states[slot] = next_state
+        self.dones[slot] = float(done)
+        transition_id = self.next_id
+        self.next_id += 1
+        return transition_id
+
+    def contains(self, transition_id: int) -> bool:
+        """True while the transition is stored (not yet overwritten)."""
+        return self.next_id - self.capacity <= transition_id < self.next_id and transition_id >= 0
+
+    def add_human_reward(self, transition_id: int, value: float) -> bool:
+        """Add `value` to a stored transition's human reward; False if it is gone (or unknown)."""
+        if not self.contains(transition_id):
+            return False
+        self.human_rewards[transition_id % self.capacity] += value
+        return True
+
+    def rewards_of(self, slots: np.ndarray, reward_source: RewardSource) -> np.ndarray:
+        """The reward the agent learns from, for buffer slots, computed from the two columns."""
+        if reward_source == "env":
+            return self.env_rewards[slots]
+        if reward_source == "human":
+            return self.human_rewards[slots]
+        if reward_source == "both":
+            return self.env_rewards[slots] + self.human_rewards[slots]
+        raise ValueError(f"reward_source must be 'env', 'human' or 'both', got {reward_source!r}")
+
+    def sample(self, batch_size: int, reward_source: RewardSource) -> ReplayBatch:
+        """A uniform minibatch (with replacement) of stored transitions."""
+        if len(self) == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        slots = self.rng.integers(0, len(self), size=batch_size)
+        rewards = self.rewards_of(slots, reward_source)
+        # slot -> id: slots below the write position hold the newest lap of ids
+        lap_start = self.next_id - self.next_id % self.capacity
+        ids = np.where(slots < self.next_id % self.capacity, lap_start + slots, lap_start - self.capacity + slots)
+        return ReplayBatch(self.states[slots], self.actions[slots], rewards, self.next_states[slots],
+                           self.dones[slots], ids.astype(np.int64))
+
+    def state_dict(self) -> dict[str, Any]:
+        """A copy of the stored rows, the id counter and the sampling RNG (exact resume)."""
+        n = len(self)
+        return {
+            "capacity": self.capacity,
+            "state_dim": self.state_dim,
+            "next_id": self.next_id,
+            "states": self.states[:n].copy(),
+            "actions": self.actions[:n].copy(),
+            "env_rewards": self.env_rewards[:n].copy(),
+            "human_rewards": self.human_rewards[:n].copy(),
+            "next_states": self.next_states[:n].copy(),
+            "dones": self.dones[:n].copy(),
+            "rng_state": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what `state_dict` returned (the buffer must have the same shape)."""
+        if (state["capacity"], state["state_dim"]) != (self.capacity, self.state_dim):
+            raise ValueError(
+                f"replay shape mismatch: checkpoint capacity={state['capacity']} "
+                f"state_dim={state['state_dim']}, buffer capacity={self.capacity} state_dim={self.state_dim}"
+            )
+        self.next_id = int(state["next_id"])
+        n = len(self)
+        for name in ("states", "actions", "env_rewards", "human_rewards", "next_states", "dones"):
+            column = getattr(self, name)
+            column[:] = 0
+            column[:n] = np.asarray(state[name])
+        self.rng.bit_generator.state = state["rng_state"]

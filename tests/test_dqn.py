@@ -1,0 +1,308 @@
+"""DQN agent: learns tiny problems, presets, reward sources, determinism, exact resume, config."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from auv_sil.config import ConfigError, load_config
+from learner.dqn import DQNAgent, QNetwork
+
+LEFT, RIGHT = 0, 6  # -20 deg and +20 deg in the default action set
+
+
+def agent_config(*overrides: str, **fields):
+    """The agent section from the real loader (with --set style overrides), then field edits."""
+    return dataclasses.replace(load_config(None, list(overrides)).agent, **fields)
+
+
+# ---- learning -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_learns_a_contextual_bandit(preset):
+    """Right rudder is rewarded when x > 0, left rudder when x < 0; one-step episodes."""
+    agent = DQNAgent(agent_config(f"agent.preset={preset}", "agent.learning_starts=64"), state_dim=2)
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        state = rng.uniform(-1, 1, size=2)
+        action = agent.act(state, epsilon=1.0)
+        correct = RIGHT if state[0] > 0 else LEFT
+        agent.observe(state, action, 1.0 if action == correct else 0.0, state, True)
+        agent.update_if_due()
+    assert agent.updates == 400 - 64 + 1
+    test_states = np.stack([np.linspace(-1, 1, 41), np.zeros(41)], axis=1)
+    test_states = test_states[np.abs(test_states[:, 0]) > 0.1]
+    greedy = [agent.greedy_action(s) for s in test_states]
+    expected = [RIGHT if s[0] > 0 else LEFT for s in test_states]
+    assert np.mean(np.array(greedy) == np.array(expected)) >= 0.95
+
+
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_learns_a_chain_by_bootstrapping(preset):
+    """Six cells, reward only at the right end: needs the discounted target to spread back."""
+    n_cells = 6
+    cfg = agent_config(f"agent.preset={preset}", "agent.learning_starts=64", "agent.target_update_steps=25")
+    agent = DQNAgent(cfg, state_dim=2)
+    rng = np.random.default_rng(1)
+
+    def features(cell: int) -> np.ndarray:
+        return np.array([cell / (n_cells - 1), 1.0])
+
+    for _ in range(600):
+        cell = int(rng.integers(0, n_cells - 1))
+        action = agent.act(features(cell), epsilon=1.0)
+        next_cell = min(max(cell + int(np.sign(action - 3)), 0), n_cells - 1)
+        done = next_cell == n_cells - 1
+        agent.observe(features(cell), action, 1.0 if done else 0.0, features(next_cell), done)
+        agent.update_if_due()
+    for cell in range(n_cells - 1):
+        assert agent.greedy_action(features(cell)) > 3, f"cell {cell}: {agent.q_values(features(cell))}"
+    q_far, q_near = agent.q_values(features(0)).max(), agent.q_values(features(n_cells - 2)).max()
+    assert q_far < q_near <= 1.2  # discounting: further from the goal is worth less
+
+
+@pytest.mark.parametrize("kind,best", [("dqne", LEFT), ("dqnh", RIGHT), ("dqnhe", RIGHT)])
+def test_reward_source_follows_the_kind(kind, best):
+    """Env reward favours LEFT (+0.3), the trainer favours RIGHT (+1, others -1), given late."""
+    agent = DQNAgent(agent_config(f"agent.kind={kind}", "agent.learning_starts=64"), state_dim=2)
+    state = np.array([0.5, -0.5])
+    for _ in range(300):
+        action = agent.act(state, epsilon=1.0)
+        transition_id = agent.observe(state, action, 0.3 if action == LEFT else 0.0, state, True)
+        assert agent.replay.add_human_reward(transition_id, 1.0 if action == RIGHT else -1.0)
+        agent.update()
+    assert agent.greedy_action(state) == best
+
+
+# ---- the update rule ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_update_computes_the_preset_loss(preset):
+    """One stored transition, target net frozen after one step: recompute the loss by hand."""
+    cfg = agent_config(f"agent.preset={preset}", batch_size=1, replay_capacity=1, learning_starts=1,
+                       target_update_steps=1000, learning_rate=0.05, gamma=0.9)
+    agent = DQNAgent(cfg, state_dim=2)
+    s, s2, action, reward = np.array([0.2, -0.4]), np.array([1.0, 0.5]), 2, 0.7
+    agent.observe(s, action, reward, s2, False)
+    agent.update()  # now the online and target networks differ
+    st, st2 = torch.tensor(s[None], dtype=torch.float32), torch.tensor(s2[None], dtype=torch.float32)
+    with torch.no_grad():
+        q_taken = agent.q_network(st)[0, action]
+        target_q = agent.target_network(st2)[0]
+        if preset == "paper":
+            expected = F.mse_loss(q_taken, reward + 0.9 * target_q.max())
+        else:
+            double = target_q[agent.q_network(st2)[0].argmax()]
+            expected = F.smooth_l1_loss(q_taken, reward + 0.9 * double)
+    assert agent.update() == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_no_update_before_learning_starts_then_a_loss():
+    agent = DQNAgent(agent_config(learning_starts=100, batch_size=32), state_dim=2)
+    for k in range(99):
+        agent.observe([k, 0], 0, 0.0, [k, 0], False)
+        assert agent.update() is None
+    agent.observe([0, 0], 0, 0.0, [0, 0], False)
+    assert isinstance(agent.update(), float) and agent.updates == 1
+
+
+def test_train_every_gates_update_if_due():
+    agent = DQNAgent(agent_config(learning_starts=0, batch_size=1, train_every=3), state_dim=1)
+    losses = []
+    for _ in range(9):
+        agent.observe([0.0], 0, 1.0, [0.0], True)
+        losses.append(agent.update_if_due())
+    assert [loss is not None for loss in losses] == [False, False, True] * 3
+    assert agent.steps == 9 and agent.updates == 3
+
+
+def test_target_network_is_a_hard_copy_every_target_update_steps():
+    agent = DQNAgent(agent_config(learning_starts=8, batch_size=8, target_update_steps=3), state_dim=2)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        agent.observe(rng.normal(size=2), int(rng.integers(7)), float(rng.normal()), rng.normal(size=2), False)
+
+    def same() -> bool:
+        return all(torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters()))
+
+    assert same()
+    agent.update(), agent.update()
+    assert not same()
+    agent.update()
+    assert same()
+
+
+# ---- acting ---------------------------------------------------------------------------------
+
+
+def test_numpy_acting_matches_torch_and_follows_updates():
+    agent = DQNAgent(agent_config(learning_starts=8, batch_size=8), state_dim=3)
+    states = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    for _ in range(2):
+        with torch.no_grad():
+            torch_q = agent.q_network(torch.from_numpy(states)).numpy()
+        np.testing.assert_allclose(agent.q_values(states), torch_q, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(agent.q_values(states[0]), torch_q[0], rtol=1e-5, atol=1e-6)
+        for s in states[:8]:
+            agent.observe(s, 1, 1.0, s, True)
+        agent.update()
+
+
+def test_epsilon_greedy_extremes():
+    agent = DQNAgent(agent_config(), state_dim=2)
+    state = [0.1, 0.2]
+    assert {agent.act(state, 0.0) for _ in range(20)} == {agent.greedy_action(state)}
+    assert {agent.act(state, 1.0) for _ in range(300)} == set(range(7))
+
+
+def test_epsilon_schedule_is_linear_in_episodes():
+    agent = DQNAgent(agent_config(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_episodes=10), state_dim=2)
+    assert agent.epsilon_for_episode(0) == 1.0
+    assert agent.epsilon_for_episode(5) == pytest.approx(0.55)
+    assert agent.epsilon_for_episode(10) == agent.epsilon_for_episode(500) == pytest.approx(0.1)
+    flat = DQNAgent(agent_config(epsilon_decay_episodes=0, epsilon_end=0.02), state_dim=2)
+    assert flat.epsilon_for_episode(0) == 0.02
+    with pytest.raises(ValueError):
+        agent.epsilon_for_episode(-1)
+
+
+def test_rudder_angle_of_each_action():
+    agent = DQNAgent(agent_config("agent.rudder_actions_deg=[-15, 0, 15]"), state_dim=2)
+    assert agent.n_actions == 3
+    assert [agent.rudder_angle_rad(a) for a in range(3)] == [math.radians(-15), 0.0, math.radians(15)]
+    with pytest.raises(IndexError):
+        agent.rudder_angle_rad(3)
+    with pytest.raises(IndexError):
+        agent.rudder_angle_rad(-1)
+
+
+def test_network_shape_follows_hidden_sizes():
+    net = QNetwork(4, 5, (8, 16, 8))
+    shapes = [tuple(p.shape) for p in net.parameters()]
+    assert shapes == [(8, 4), (8,), (16, 8), (16,), (8, 16), (8,), (5, 8), (5,)]
+
+
+# ---- determinism and resume -----------------------------------------------------------------
+
+
+def env_step(state: np.ndarray, action: int, k: int) -> tuple[np.ndarray, float, bool]:
+    """A deterministic toy environment: the noise of step k is seeded by k alone."""
+    noise = np.random.default_rng(k).normal(scale=0.1, size=2)
+    next_state = np.clip(state + 0.1 * (action - 3) * np.array([1.0, -0.5]) + noise, -3, 3)
+    reward = -abs(float(next_state[0])) + (0.5 if action == 3 else 0.0)
+    return next_state, reward, bool(abs(next_state[0]) > 2.5)
+
+
+def run(agent: DQNAgent, state: np.ndarray, first: int, last: int):
+    """Steps first..last-1 with a per-step late human reward; the trace and the final state."""
+    actions, losses = [], []
+    for k in range(first, last):
+        action = agent.act(state, epsilon=agent.epsilon_for_episode(k // 50))
+        next_state, reward, done = env_step(state, action, k)
+        transition_id = agent.observe(state, action, reward, next_state, done)
+        if k % 3 == 0:
+            agent.replay.add_human_reward(transition_id - 1, 0.5)
+        actions.append(action)
+        losses.append(agent.update_if_due())
+        state = np.zeros(2) if done else next_state
+    return actions, losses, state
+
+
+RESUME_CFG = ("agent.kind=dqnhe", "agent.learning_starts=64", "agent.epsilon_decay_episodes=4",
+              "agent.target_update_steps=40", "agent.replay_capacity=200")
+
+
+def test_same_seed_same_actions_and_losses_other_seed_differs():
+    trace_a = run(DQNAgent(agent_config(*RESUME_CFG, "agent.seed=7"), 2), np.zeros(2), 0, 250)
+    trace_b = run(DQNAgent(agent_config(*RESUME_CFG, "agent.seed=7"), 2), np.zeros(2), 0, 250)
+    trace_c = run(DQNAgent(agent_config(*RESUME_CFG, "agent.seed=8"), 2), np.zeros(2), 0, 250)
+    assert trace_a[0] == trace_b[0] and trace_a[1] == trace_b[1]
+    assert sum(loss is not None for loss in trace_a[1]) == 250 - 64 + 1
+    assert trace_a[0] != trace_c[0]
+
+
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_resume_from_checkpoint_is_bit_identical(preset, tmp_path):
+    cfg = agent_config(*RESUME_CFG, f"agent.preset={preset}")
+    original = DQNAgent(cfg, 2)
+    _, _, state = run(original, np.zeros(2), 0, 230)  # past the 200-transition wrap
+    snapshot = original.state_dict()
+    original.save(tmp_path / "agent.pt")
+    actions, losses, _ = run(original, state, 230, 400)
+
+    for restore in ("file", "state_dict"):
+        resumed = DQNAgent(cfg, 2)
+        if restore == "file":
+            resumed.load(tmp_path / "agent.pt")
+        else:
+            resumed.load_state_dict(snapshot)  # the snapshot did not follow `original` on
+        assert (resumed.steps, resumed.updates) == (230, 230 - 64 + 1)
+        resumed_actions, resumed_losses, _ = run(resumed, state, 230, 400)
+        assert resumed_actions == actions
+        assert resumed_losses == losses  # exact floats, not approx
+        for a, b in zip(original.q_network.parameters(), resumed.q_network.parameters()):
+            assert torch.equal(a, b)
+
+
+def test_checkpoint_of_another_shape_is_refused():
+    agent = DQNAgent(agent_config(), 2)
+    with pytest.raises(ValueError, match="state_dim"):
+        DQNAgent(agent_config(), 4).load_state_dict(agent.state_dict())
+
+
+# ---- config ---------------------------------------------------------------------------------
+
+
+def test_presets_resolve_and_explicit_values_win():
+    paper = agent_config("agent.preset=paper").resolved()
+    assert (paper.loss, paper.double_dqn, paper.max_grad_norm) == ("mse", False, 0.0)
+    improved = agent_config("agent.preset=improved").resolved()
+    assert (improved.loss, improved.double_dqn, improved.max_grad_norm) == ("huber", True, 10.0)
+    mixed = agent_config("agent.preset=paper", "agent.loss=huber", "agent.max_grad_norm=5").resolved()
+    assert (mixed.loss, mixed.double_dqn, mixed.max_grad_norm) == ("huber", False, 5.0)
+    assert load_config().agent.loss is None  # unresolved in the loaded config: "from the preset"
+    assert DQNAgent(agent_config("agent.preset=paper"), 2).cfg.loss == "mse"
+
+
+def test_defaults():
+    cfg = load_config().agent
+    assert cfg.rudder_actions_deg == (-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0)
+    assert (cfg.hidden_sizes, cfg.gamma, cfg.batch_size, cfg.train_every) == ((64, 64), 0.95, 64, 1)
+    assert cfg.reward_source == "env"
+    assert agent_config("agent.kind=dqnhe").reward_source == "both"
+
+
+@pytest.mark.parametrize("override,key", [
+    ("agent.gamma=1.5", "agent.gamma"),
+    ("agent.gamma=1", "agent.gamma"),
+    ("agent.rudder_actions_deg=[]", "agent.rudder_actions_deg"),
+    ("agent.rudder_actions_deg=[0, 5, 5]", "agent.rudder_actions_deg"),
+    ("agent.rudder_actions_deg=[0, 90]", "agent.rudder_actions_deg"),
+    ("agent.batch_size=500000", "agent.batch_size"),
+    ("agent.learning_starts=-1", "agent.learning_starts"),
+    ("agent.epsilon_end=1.5", "agent.epsilon_end"),
+    ("agent.hidden_sizes=[64, 0]", "agent.hidden_sizes"),
+    ("agent.learning_rate=0", "agent.learning_rate"),
+    ("agent.train_every=0", "agent.train_every"),
+    ("agent.target_update_steps=0", "agent.target_update_steps"),
+    ("agent.max_grad_norm=-1", "agent.max_grad_norm"),
+    ("agent.human_delay_window_s=[1.0, 0.5]", "agent.human_delay_window_s"),
+    ("agent.human_delay_window_s=[0.5]", "agent.human_delay_window_s"),
+    ("agent.human_credit_history_s=0.5", "agent.human_credit_history_s"),
+    ("agent.kind=dqn", "agent.kind"),
+    ("agent.loss=l1", "agent.loss"),
+    ("agent.preset=fast", "agent.preset"),
+    ("agent.seed=-3", "agent.seed"),
+    ("agent.epsilon=0.1", "agent.epsilon"),
+])
+def test_impossible_values_name_the_key(override, key):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, [override])
+    assert err.value.key == key, str(err.value)
