@@ -9,6 +9,7 @@ the simulator exactly one control period; in real time it waits one control peri
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,7 +73,8 @@ class Bridge:
         self.profile = make_profile(config.profile, self.link)
         self.lockstep = False
         self.rudder_rad = 0.0
-        self.reset_count = 0
+        # Reset ids must differ from a previous session's, or the simulator takes a reset as a repeat.
+        self.reset_count = random.randrange(1, 1 << 22)
         self.last: Observation | None = None
 
     def _on_message(self, msg) -> None:
@@ -102,12 +104,15 @@ class Bridge:
             self.link.close()
 
     # ----------------------------------------------------------------- episodes
-    def begin_episode(self, north: float, east: float, heading: float, speed: float) -> Observation:
-        """Place the simulated vehicle, restart the estimator there, return the first observation."""
+    def begin_episode(self, north: float, east: float, heading: float, speed: float,
+                      noise_seed: int = 0) -> Observation:
+        """Place the simulated vehicle, restart the estimator there, return the first observation.
+
+        noise_seed > 0 restarts the simulator's noise streams from it (exact resume)."""
         self.reset_count += 1
         self.link.command_ok(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
-                                                      float(self.reset_count), 0.0 if self.lockstep else 1.0],
-                             "SIM_RESET")
+                                                      float(self.reset_count), 0.0 if self.lockstep else 1.0,
+                                                      float(noise_seed)], "SIM_RESET")
         if not self.lockstep:
             self.link.poll(0.05)
         t = self.intake.vehicle_time_s or 0.0

@@ -90,6 +90,52 @@ def run_follow(args: argparse.Namespace) -> dict[str, Any]:
     return follow(config, args.master, args.episodes, args.tlog)
 
 
+def _learn_parser(sub: Any) -> None:
+    p = sub.add_parser("learn", help="train (or evaluate) a DQNE/DQNH/DQNHE agent over MAVLink")
+    _common(p)
+    p.add_argument("--master", metavar="CONN", help="vehicle connection (link.master)")
+    p.add_argument("--station", metavar="CONN", help="where the ground station reaches us (trainer.learner_endpoint)")
+    p.add_argument("--agent", choices=["dqne", "dqnh", "dqnhe"], help="agent.kind")
+    p.add_argument("--episodes", type=int, default=50, metavar="N")
+    p.add_argument("--seed", type=int, help="agent.seed and episode.seed")
+    p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
+    p.add_argument("--resume", metavar="D", help="continue the run in D from its checkpoint")
+    p.add_argument("--eval", metavar="CKPT", help="greedy evaluation of a checkpoint (no learning)")
+    p.set_defaults(run=run_learn)
+
+
+def run_learn(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from learner.training import CheckpointError, Learner, evaluate, install_signal_handlers, run_name
+
+    if args.episodes < 1:
+        raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
+    overrides = list(args.overrides)
+    if args.agent:
+        overrides.append(f"agent.kind={args.agent}")
+        if args.agent == "dqne" and not any(o.startswith("trainer.kind") for o in overrides):
+            overrides.append("trainer.kind=none")  # DQNE needs no trainer
+    if args.seed is not None:
+        overrides += [f"agent.seed={args.seed}", f"episode.seed={args.seed}"]
+    config_file = args.config
+    if args.resume:
+        resume_dir = Path(args.resume)
+        if not (resume_dir / "config.yaml").exists():
+            raise BadInput(f"--resume {resume_dir}: no config.yaml there (not a run directory)")
+        config_file = str(resume_dir / "config.yaml")
+    config = load_config(config_file, overrides)
+    try:
+        if args.eval:
+            return evaluate(config, Path(args.eval), args.master, args.episodes)
+        run_dir = Path(args.resume or args.run_dir or Path("runs") / run_name(config))
+        learner = Learner(config, run_dir, args.master, args.station, resume=bool(args.resume))
+    except CheckpointError as err:
+        raise BadInput(str(err)) from None
+    install_signal_handlers(learner)
+    return learner.run(args.episodes)
+
+
 def _stop_on_signals(stop: Callable[[], None]) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -103,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _sim_parser(sub)
     _follow_parser(sub)
+    _learn_parser(sub)
     return parser
 
 

@@ -15,7 +15,9 @@ Simulation-only commands use the standard user command ids of common.xml (no cus
 * ``MAV_CMD_SIM_RESET`` = MAV_CMD_USER_2 (31011), the episode reset.
   param1/param2: north/east (m, local NED), param3: heading (deg), param4: speed (m/s),
   param5: reset id (a repeated id is acknowledged but not applied again), param6: 1 = force
-  (allowed while armed in real time). Refused with MAV_RESULT_DENIED when armed in real time.
+  (allowed while armed in real time), param7: noise seed (> 0: restart the sensor-noise and
+  current streams from (sim seed, noise seed), so an episode's noise depends only on its own
+  seed; 0: keep the streams). Refused with MAV_RESULT_DENIED when armed in real time.
 """
 
 from __future__ import annotations

@@ -127,12 +127,12 @@ def test_mavsdk_ground_station_sees_a_submarine_whose_telemetry_matches_truth(tm
     sdk_port, ctl_port = free_udp_port(), free_udp_port()
     conn = client(ctl_port)
     sim = start_sim(tmp_path, sdk_port, ctl_port,
-                    extra=("--speed", "2", "--seed", "7", "--set", "sim.start_heading_deg=40", *CLEAN_FIXES))
+                    extra=("--speed", "2", "--seed", "7", "--set", "sim.start_heading_deg=-60", *CLEAN_FIXES))
     recorder = None
     try:
         vehicle_heartbeat(conn)
         assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-        recorder = TruthRecorder(conn, rudder_pwm=1700)  # half starboard rudder: a steady turn
+        recorder = TruthRecorder(conn, rudder_pwm=1900)  # full starboard rudder: a steady turn
         recorder.start()
         seen = asyncio.run(asyncio.wait_for(mavsdk_ground_station(sdk_port), 40))
         time.sleep(0.3)  # the truth of the last samples MAVSDK got
@@ -144,7 +144,9 @@ def test_mavsdk_ground_station_sees_a_submarine_whose_telemetry_matches_truth(tm
         conn.close()
     assert recorder.error is None, recorder.error
     assert code == 0, sim.stderr[-2000:]
-    assert "SUBMARINE" in str(seen["vehicle_type"]).upper(), seen["vehicle_type"]
+    from mavsdk import Vehicle
+
+    assert seen["vehicle_type"] == Vehicle.SUBMARINE, seen["vehicle_type"]
     origin = GeodeticOrigin(SimConfig.origin_lat_deg, SimConfig.origin_lon_deg)
     truth = recorder.truth
     yaws = [math.degrees(t[0]) for t in truth.values()]
@@ -223,8 +225,9 @@ def test_mavproxy_relays_between_the_simulator_and_a_controller_that_steers_thro
         assert (ack.target_system, ack.target_component) == (255, 191)  # routed back to us
         yaw0 = yaw_after(conn, 0.3)
         wait_for(conn, "SERVO_OUTPUT_RAW", 5, lambda m: m.servo1_raw < 1550)
-        yaw1 = yaw_after(conn, 2.0, rc_pwm=1900)  # full starboard rudder, 10 s of sim time
-        assert yaw1 - yaw0 > math.radians(10), (yaw0, yaw1)
+        yaw1 = yaw_after(conn, 1.0, rc_pwm=1900)  # full starboard rudder for ~5 s of sim time
+        turned = math.degrees(math.remainder(yaw1 - yaw0, math.tau))
+        assert turned > 10, (yaw0, yaw1)
         wait_for(conn, "SERVO_OUTPUT_RAW", 5, lambda m: m.servo1_raw > 1850)
     finally:
         code = sim.stop() if sim is not None else None

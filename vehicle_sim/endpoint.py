@@ -331,8 +331,8 @@ class VehicleEndpoint:
         self.ack(msg.command, ACCEPTED, msg, self.world.step_count)
 
     def cmd_sim_reset(self, msg: Any, p: list[float]) -> None:
-        north, east, heading_deg, speed, reset_id, force = p[:6]
-        if not all(math.isfinite(v) for v in (north, east, heading_deg, speed, reset_id, force)):
+        north, east, heading_deg, speed, reset_id, force, noise_seed = p[:7]
+        if not all(math.isfinite(v) for v in (north, east, heading_deg, speed, reset_id, force, noise_seed)):
             self.counters["non_finite"] += 1
             self.ack(msg.command, DENIED, msg)
             return
@@ -349,6 +349,8 @@ class VehicleEndpoint:
         rid = int(reset_id)
         if rid == 0 or rid != self.last_reset_id:
             self.last_reset_id = rid
+            if noise_seed > 0:
+                self.world.reseed(int(noise_seed))
             self.world.reset(north, east, math.radians(heading_deg), speed)
             self.telemetry.last_fix = None  # a fix from before the reset describes another pose
             self.counters["reset"] += 1

@@ -34,9 +34,8 @@ class World:
         self.control_period_s = config.sim.control_period_s
         self.depth_m = config.vehicle.depth_m
         self.vehicle = Vehicle(config.vehicle)
-        current_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-        self.current = OceanCurrent(config.current, current_rng)
-        self.sensors = Sensors(config.sensors, sensor_rng, config.vehicle.depth_m)
+        self.config, self.seed = config, seed
+        self.reseed(None)
         self.step_count = 0
         self.rudder_command = 0.0
         self.vehicle.reset(
@@ -60,6 +59,14 @@ class World:
         if not math.isfinite(normalised):
             normalised = 0.0
         self.rudder_command = max(-1.0, min(1.0, normalised))
+
+    def reseed(self, episode_seed: int | None) -> None:
+        """New noise and current streams from (seed, episode_seed): an episode's noise then depends
+        only on its own seed, so a resumed run replays exactly what an uninterrupted one would."""
+        entropy = [self.seed] if episode_seed is None else [self.seed, episode_seed]
+        current_rng, sensor_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(entropy).spawn(2))
+        self.current = OceanCurrent(self.config.current, current_rng)
+        self.sensors = Sensors(self.config.sensors, sensor_rng, self.config.vehicle.depth_m)
 
     def reset(self, north: float, east: float, heading_rad: float, speed: float) -> None:
         """Place the vehicle (simulation only). The clock keeps running forward."""

@@ -25,7 +25,9 @@ class EpisodeConfig:
     reset: str = "sim"
     """sim: SIM_RESET command; los: return to the start by LOS guidance (real vehicles)."""
     seed: int = 0
-    """Seed of the start conditions."""
+    """Seed of the start conditions (and of each episode's simulator noise)."""
+    checkpoint_every: int = 5
+    """learn: write a checkpoint every this many episodes."""
 
     def __post_init__(self) -> None:
         require(0 <= self.start_offset_min_m <= self.start_offset_max_m, "start_offset_min_m",
@@ -34,5 +36,6 @@ class EpisodeConfig:
         require(-180 <= self.start_heading_error_deg <= 180, "start_heading_error_deg", "must be in [-180, 180]")
         require(0 < self.start_speed <= 3, "start_speed", "must be in (0, 3] m/s")
         require(self.max_steps >= 1, "max_steps", "must be >= 1")
+        require(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1")
         require(self.corridor_m > 0, "corridor_m", "must be > 0")
         require(self.reset in ("sim", "los"), "reset", "must be 'sim' or 'los'")

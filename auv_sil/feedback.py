@@ -1,0 +1,58 @@
+"""The learner <-> ground-station wire: human reward, its acknowledgement, learner status.
+
+Standard common.xml messages only, so MAVProxy or a plain pymavlink script can take part:
+
+Station -> learner
+* NAMED_VALUE_FLOAT ``HUMAN_RWD``: value = human reward (+0.8, +0.5, -0.5, -0.8 by default),
+  time_boot_ms = the vehicle time (ms) the trainer was looking at. A press is identified by
+  (time_boot_ms, value); a retry repeats both and is acknowledged again, credited once.
+* NAMED_VALUE_FLOAT ``HUMAN_NONE``: "I judged the step at time_boot_ms and give no feedback"
+  (the simulated trainer in lockstep answers every step, so runs are reproducible).
+* NAMED_VALUE_INT ``LRN_PAUSE`` (1 pause, 0 resume), ``LRN_SAVE`` (1: write a checkpoint now).
+
+Learner -> station
+* NAMED_VALUE_INT ``HRWD_ACK``: time_boot_ms = the press's stamp; value = the step number the
+  reward was credited to (>= 0), or a negative refusal code (`REFUSAL_CODES`).
+* NAMED_VALUE_FLOAT status, time_boot_ms = vehicle time of the step: see `STATUS_FIELDS`.
+"""
+
+from __future__ import annotations
+
+HUMAN_REWARD = "HUMAN_RWD"
+HUMAN_NONE = "HUMAN_NONE"
+PAUSE = "LRN_PAUSE"
+SAVE = "LRN_SAVE"
+ACK = "HRWD_ACK"
+
+ALLOWED_REWARDS = (0.8, 0.5, -0.5, -0.8)
+
+REFUSED_VALUE, REFUSED_TOO_OLD, REFUSED_FUTURE, REFUSED_SENDER, REFUSED_NO_STEP = -1, -2, -3, -4, -5
+REFUSAL_CODES = {
+    REFUSED_VALUE: "value not in the allowed set",
+    REFUSED_TOO_OLD: "stamped time is older than the credit window",
+    REFUSED_FUTURE: "stamped time is ahead of the vehicle",
+    REFUSED_SENDER: "sender is not the configured station",
+    REFUSED_NO_STEP: "no learning step at that time (reset or paused)",
+}
+
+# status name (<= 10 chars) -> what it carries
+STATUS_FIELDS = {
+    "EPISODE": "episode number",
+    "STEP": "step within the episode",
+    "EPSILON": "exploration rate",
+    "D": "signed distance to P, m",
+    "C": "course, rad",
+    "C_D": "desired course, rad",
+    "CRS_ERR": "wrap(c_d - c), rad",
+    "RUDDER": "last rudder action, rad",
+    "REWARD": "environment reward of the step",
+    "LOSS": "last TD loss",
+}
+
+
+def name_of(msg) -> str:
+    """NAMED_VALUE_* name as str (pymavlink may give bytes or a NUL-padded str)."""
+    name = msg.name
+    if isinstance(name, bytes):
+        name = name.decode(errors="replace")
+    return name.rstrip("\x00")

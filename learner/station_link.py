@@ -1,0 +1,139 @@
+"""The learner's side of the ground-station wire (auv_sil/feedback.py): human reward in, acks
+and status out. Every human reward is appended to the feedback log before it is acknowledged."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from auv_sil import feedback
+from auv_sil.mav import connect, mavlink, read_messages
+from auv_sil.sections.trainer import TrainerConfig
+
+log = logging.getLogger("learner.station")
+
+
+@dataclass
+class HumanReward:
+    stamp_s: float
+    value: float
+    sender: tuple[int, int]
+
+
+class StationLink:
+    """UDP endpoint the ground station talks to; collects human rewards and verdicts."""
+
+    def __init__(self, cfg: TrainerConfig, endpoint: str, system_id: int, component_id: int,
+                 feedback_log: Path):
+        self.cfg = cfg
+        self.conn = connect(endpoint, system_id, component_id)
+        self.mav = self.conn.mav
+        self.log_file = open(feedback_log, "a", buffering=1)
+        self.pending: list[HumanReward] = []
+        self.verdict_times_ms: set[int] = set()  # steps the station has judged (lockstep sync)
+        self.seen: dict[tuple[int, float], int] = {}  # (stamp_ms, value) -> ack value (retries)
+        self.paused = False
+        self.save_requested = False
+        self.refused = 0
+        self.last_heard: float | None = None
+        self._next_heartbeat = 0.0
+
+    def send(self, msg: Any) -> None:
+        self.conn.write(msg.pack(self.mav))
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        now = time.monotonic()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0
+            self.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE, 3))
+        import select
+        if timeout_s > 0:
+            readable, _, _ = select.select([self.conn.fd], [], [], timeout_s)
+            if not readable:
+                return
+        while True:
+            msgs, _bad, more = read_messages(self.conn)
+            for msg in msgs:
+                self._handle(msg)
+            if not more:
+                return
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind not in ("NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
+            return
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        name = feedback.name_of(msg)
+        from_station = sender == (self.cfg.station_system_id, self.cfg.station_component_id)
+        self.last_heard = time.monotonic()
+        if kind == "NAMED_VALUE_FLOAT" and name in (feedback.HUMAN_REWARD, feedback.HUMAN_NONE):
+            if not from_station:
+                self.refused += 1
+                self.ack(msg.time_boot_ms, feedback.REFUSED_SENDER)
+                return
+            self.verdict_times_ms.add(msg.time_boot_ms)
+            if name == feedback.HUMAN_NONE:
+                return
+            key = (msg.time_boot_ms, round(msg.value, 3))
+            if key in self.seen:  # a retry: same answer, credited once
+                self.ack(msg.time_boot_ms, self.seen[key])
+                return
+            if not (math.isfinite(msg.value) and any(abs(msg.value - v) < 1e-3 for v in feedback.ALLOWED_REWARDS)):
+                self.resolve(HumanReward(msg.time_boot_ms / 1000, msg.value, sender), feedback.REFUSED_VALUE, [])
+                return
+            self.pending.append(HumanReward(msg.time_boot_ms / 1000, float(round(msg.value, 3)), sender))
+        elif kind == "NAMED_VALUE_INT" and from_station:
+            if name == feedback.PAUSE:
+                self.paused = bool(msg.value)
+            elif name == feedback.SAVE:
+                self.save_requested = True
+
+    def resolve(self, reward: HumanReward, result: int, credited: list[tuple[int, float]],
+                step: int | None = None, episode: int | None = None) -> None:
+        """Log (first) then acknowledge one human reward."""
+        record = {"wall_time": time.time(), "stamp_s": reward.stamp_s, "value": reward.value,
+                  "sender": list(reward.sender), "result": result,
+                  "reason": feedback.REFUSAL_CODES.get(result, "credited"),
+                  "credited": [[tid, round(w, 6)] for tid, w in credited],
+                  "episode": episode, "step": step}
+        self.log_file.write(json.dumps(record) + "\n")
+        self.log_file.flush()
+        if result < 0:
+            self.refused += 1
+        stamp_ms = round(reward.stamp_s * 1000)
+        self.seen[(stamp_ms, reward.value)] = result
+        self.ack(stamp_ms, result)
+
+    def ack(self, stamp_ms: int, result: int) -> None:
+        self.send(mavlink.MAVLink_named_value_int_message(stamp_ms, feedback.ACK.encode(), int(result)))
+
+    def status(self, time_s: float, values: dict[str, float]) -> None:
+        stamp = round(time_s * 1000)
+        for name, value in values.items():
+            self.send(mavlink.MAVLink_named_value_float_message(stamp, name.encode(), float(value)))
+
+    def wait_verdict(self, time_s: float, timeout_s: float) -> bool:
+        """Lockstep sync: wait until the station judged the step at time_s."""
+        stamp = round(time_s * 1000)
+        deadline = time.monotonic() + timeout_s
+        while stamp not in self.verdict_times_ms:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self.poll(min(remaining, 0.05))
+        self.verdict_times_ms.discard(stamp)
+        return True
+
+    def close(self) -> None:
+        self.log_file.close()
+        try:
+            self.conn.close()
+        except OSError:
+            pass

@@ -1,0 +1,301 @@
+"""`auv-sil learn`: DQNE / DQNH / DQNHE over the live MAVLink loop, top to bottom.
+
+One step: observe state s (bridge) -> epsilon-greedy action (agent) -> rudder angle -> bridge.step
+(MAVLink) -> s', environment reward R, termination -> store (s, a, R, s', done) -> status to the
+station -> (lockstep: wait for the trainer's verdict on this step) -> credit human rewards to the
+transitions they judge (by vehicle time) -> one gradient step. The reward the agent learns from
+is chosen at sample time (agent.kind: env, human or both), so late human reward still counts.
+
+Run directory `runs/<task>__<agent>__<seed>__<time>/`: config.yaml (as resolved), metrics.csv (one
+row per episode), human_feedback.jsonl, learner.tlog, checkpoint.pt (atomic; every
+`episode.checkpoint_every` episodes, at the end, on SIGINT/SIGTERM and on the station's request).
+An interrupted episode is not resumed mid-way: its stored transitions are kept and `--resume`
+starts the next episode from the same start conditions and noise seed it would have had.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from auv_sil import feedback
+from auv_sil.config import ConfigError, dump_config
+from autopilot_bridge.bridge import Bridge
+from autopilot_bridge.episodes import start_pose, termination
+from autopilot_bridge.features import state_dim
+from learner.credit import HumanCredit, apply_human_reward
+from learner.dqn import DQNAgent
+from learner.station_link import StationLink
+
+log = logging.getLogger("learner")
+
+METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m", "env_return",
+           "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s"]
+CHECKPOINT = "checkpoint.pt"
+TERMINAL = ("path_end", "corridor", "geofence")
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be used (corrupted, or from another configuration)."""
+
+
+def run_name(config: Any) -> str:
+    return f"{config.path.task}__{config.agent.kind}__{config.agent.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write atomically: a crash leaves the previous checkpoint intact."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        return torch.load(path, weights_only=False)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no checkpoint") from None
+    except Exception as err:  # torch raises many kinds on garbage
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from None
+
+
+@dataclass
+class EpisodeStats:
+    abs_d: list[float] = field(default_factory=list)
+    truth_xte_sq: list[float] = field(default_factory=list)
+    env_return: float = 0.0
+    losses: list[float] = field(default_factory=list)
+    human_count: int = 0
+    human_sum: float = 0.0
+
+
+class Learner:
+    """Owns the bridge, the agent, the station link and the run directory."""
+
+    def __init__(self, config: Any, run_dir: Path, master: str | None = None,
+                 station: str | None = None, resume: bool = False):
+        self.config = config
+        self.run_dir = run_dir
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.agent = DQNAgent(config.agent, state_dim(config.path.task, config.guidance.extended_state))
+        self.credit = HumanCredit.from_config(config.agent)
+        self.start_rng = np.random.default_rng(config.episode.seed)
+        self.episode = 0
+        self.stop_requested = False
+        self.verdicts_missed = 0
+        if resume:
+            self._restore(load_checkpoint(run_dir / CHECKPOINT))
+        else:
+            dump_config(config, run_dir / "config.yaml")
+        self.bridge = Bridge(config, master, str(run_dir / "learner.tlog"))
+        self.station = None
+        if config.trainer.kind != "none":
+            self.station = StationLink(config.trainer, station or config.trainer.learner_endpoint,
+                                       config.link.system_id, config.link.component_id,
+                                       run_dir / "human_feedback.jsonl")
+        new_file = not (run_dir / "metrics.csv").exists()
+        self.metrics_file = open(run_dir / "metrics.csv", "a", newline="", buffering=1)
+        self.metrics = csv.DictWriter(self.metrics_file, METRICS)
+        if new_file:
+            self.metrics.writeheader()
+
+    # ----------------------------------------------------------------- checkpoints
+    def checkpoint(self) -> None:
+        save_checkpoint(self.run_dir / CHECKPOINT, {
+            "format": "auv-sil-learner-1", "episode": self.episode,
+            "agent": self.agent.state_dict(), "credit": self.credit.state_dict(),
+            "start_rng": self.start_rng.bit_generator.state,
+            "state_dim": self.agent.state_dim, "kind": self.config.agent.kind})
+        log.info("checkpoint written after episode %d", self.episode)
+
+    def _restore(self, payload: dict[str, Any]) -> None:
+        if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
+            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: not an auv-sil learner checkpoint")
+        if payload["state_dim"] != self.agent.state_dim or payload["kind"] != self.config.agent.kind:
+            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: made for agent {payload['kind']} with "
+                                  f"state dim {payload['state_dim']}, not this config")
+        try:
+            self.agent.load_state_dict(payload["agent"])
+        except (KeyError, ValueError, RuntimeError) as err:
+            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: incompatible agent state: {err}") from None
+        self.credit.load_state_dict(payload["credit"])
+        self.start_rng.bit_generator.state = payload["start_rng"]
+        self.episode = payload["episode"]
+
+    # ----------------------------------------------------------------- loop
+    def run(self, episodes: int) -> dict[str, Any]:
+        started = time.monotonic()
+        rows = []
+        try:
+            self.bridge.connect()
+            while self.episode < episodes and not self.stop_requested:
+                row = self.run_episode(self.episode + 1)
+                if row is None:  # interrupted mid-episode
+                    break
+                self.episode += 1
+                self.metrics.writerow(row)
+                rows.append(row)
+                log.info("episode %d/%d: %d steps (%s), mean|d| %.2f m, eps %.2f, %.0f steps/s",
+                         row["episode"], episodes, row["steps"], row["termination"],
+                         row["mean_abs_d_m"], row["epsilon"], row["steps_per_s"])
+                if self.episode % self.config.episode.checkpoint_every == 0:
+                    self.checkpoint()
+            self.checkpoint()
+        finally:
+            self.close()
+        return {
+            "command": "learn", "agent": self.config.agent.kind, "task": self.config.path.task,
+            "run_dir": str(self.run_dir), "episodes_done": self.episode,
+            "interrupted": self.stop_requested, "lockstep": self.bridge.lockstep,
+            "final_mean_abs_d_m": rows[-1]["mean_abs_d_m"] if rows else None,
+            "best_mean_abs_d_m": min((r["mean_abs_d_m"] for r in rows), default=None),
+            "steps": self.agent.steps, "updates": self.agent.updates,
+            "human_refused": self.station.refused if self.station else 0,
+            "verdicts_missed": self.verdicts_missed,
+            "wall_time_s": round(time.monotonic() - started, 2),
+        }
+
+    def run_episode(self, episode: int) -> dict[str, Any] | None:
+        cfg = self.config
+        pose = start_pose(self.bridge.path, cfg.episode, self.start_rng)
+        noise_seed = cfg.episode.seed * 100_003 + episode  # deterministic per episode (exact resume)
+        obs = self.bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
+        self.credit.clear()  # the clock jumps on reset: no credit across episodes
+        epsilon = self.agent.epsilon_for_episode(episode - 1)
+        stats, steps, reason, t0 = EpisodeStats(), 0, None, time.monotonic()
+        while reason is None:
+            if self.stop_requested:
+                return None
+            self._wait_while_paused()
+            action = self.agent.act(obs.state, epsilon)
+            rudder = self.agent.rudder_angle_rad(action)
+            next_obs = self.bridge.step(rudder)
+            steps += 1
+            reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
+            tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL)
+            self.credit.record(tid, obs.time_s, next_obs.time_s)
+            if self.station is not None:
+                self._talk_to_station(episode, steps, obs, rudder, next_obs.reward, epsilon, stats)
+            loss = self.agent.update_if_due()
+            if loss is not None:
+                stats.losses.append(loss)
+            stats.abs_d.append(abs(next_obs.d))
+            stats.env_return += next_obs.reward
+            if next_obs.truth_cross_track is not None:
+                stats.truth_xte_sq.append(next_obs.truth_cross_track ** 2)
+            obs = next_obs
+        if reason == "geofence":
+            self.bridge.stop_control(obs.breach or "geofence")
+        wall = time.monotonic() - t0
+        return {
+            "episode": episode, "steps": steps, "termination": reason,
+            "mean_abs_d_m": round(float(np.mean(stats.abs_d)), 4),
+            "rms_cross_track_m": round(math.sqrt(float(np.mean(stats.truth_xte_sq))), 4) if stats.truth_xte_sq else "",
+            "env_return": round(stats.env_return, 4), "human_count": stats.human_count,
+            "human_sum": round(stats.human_sum, 4), "epsilon": round(epsilon, 4),
+            "mean_loss": round(float(np.mean(stats.losses)), 6) if stats.losses else "",
+            "wall_s": round(wall, 3), "steps_per_s": round(steps / wall, 1) if wall > 0 else 0.0,
+        }
+
+    def _talk_to_station(self, episode: int, step: int, obs: Any, rudder: float, reward: float,
+                         epsilon: float, stats: EpisodeStats) -> None:
+        """Publish the judged step, wait for its verdict in lockstep, credit what arrived."""
+        station = self.station
+        station.status(obs.time_s, {
+            "EPISODE": episode, "STEP": step, "EPSILON": epsilon, "D": obs.d, "C": obs.course,
+            "C_D": obs.desired_course, "CRS_ERR": obs.course_error, "RUDDER": rudder, "REWARD": reward,
+            "LOSS": stats.losses[-1] if stats.losses else 0.0})
+        if self.bridge.lockstep and self.config.trainer.lockstep_sync and self.config.trainer.kind == "simulated":
+            if not station.wait_verdict(obs.time_s, self.config.trainer.sync_timeout_s):
+                self.verdicts_missed += 1
+        else:
+            station.poll(0.0)
+        if station.save_requested:
+            station.save_requested = False
+            self.checkpoint()
+        keep = []
+        for reward_msg in station.pending:
+            credit = self.credit.assign(reward_msg.stamp_s)
+            if credit.reason == "future":
+                keep.append(reward_msg)
+                continue
+            code = {"too_old": feedback.REFUSED_TOO_OLD, "no_step": feedback.REFUSED_NO_STEP}.get(credit.reason)
+            if code is not None:
+                station.resolve(reward_msg, code, [], step, episode)
+                continue
+            apply_human_reward(self.agent.replay, credit, reward_msg.value)
+            stats.human_count += 1
+            stats.human_sum += reward_msg.value
+            first_tid = credit.assignments[0][0]
+            station.resolve(reward_msg, int(first_tid), list(credit.assignments), step, episode)
+        station.pending = keep
+
+    def _wait_while_paused(self) -> None:
+        while self.station is not None and self.station.paused and not self.stop_requested:
+            self.station.poll(0.1)
+            self.bridge.link.poll(0.0)
+
+    def request_stop(self) -> None:
+        self.stop_requested = True
+
+    def close(self) -> None:
+        self.metrics_file.close()
+        if self.station is not None:
+            self.station.close()
+        self.bridge.close()
+
+
+def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
+    """Greedy episodes of a saved agent on fixed start seeds; no learning."""
+    payload = load_checkpoint(checkpoint_path)
+    if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
+        raise CheckpointError(f"{checkpoint_path}: not an auv-sil learner checkpoint")
+    agent = DQNAgent(config.agent, payload["state_dim"])
+    agent.load_state_dict(payload["agent"])
+    bridge = Bridge(config, master)
+    rng = np.random.default_rng(10_000 + config.episode.seed)
+    results = []
+    try:
+        bridge.connect()
+        for episode in range(1, episodes + 1):
+            pose = start_pose(bridge.path, config.episode, rng)
+            obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, 900_000 + episode)
+            abs_d, xte_sq, steps, reason = [], [], 0, None
+            while reason is None:
+                obs = bridge.step(agent.rudder_angle_rad(agent.greedy_action(obs.state)))
+                steps += 1
+                abs_d.append(abs(obs.d))
+                if obs.truth_cross_track is not None:
+                    xte_sq.append(obs.truth_cross_track ** 2)
+                reason = termination(obs.d, obs.finished, steps, config.episode, obs.breach)
+            results.append({"episode": episode, "steps": steps, "termination": reason,
+                            "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
+                            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None})
+    finally:
+        bridge.close()
+    return {"command": "learn --eval", "checkpoint": str(checkpoint_path), "episodes": results,
+            "mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4)}
+
+
+def install_signal_handlers(learner: Learner) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        log.warning("signal %d: checkpointing and stopping", signum)
+        learner.request_stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+__all__ = ["Learner", "evaluate", "run_name", "CheckpointError", "ConfigError", "install_signal_handlers"]
