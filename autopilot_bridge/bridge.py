@@ -115,7 +115,8 @@ class Bridge:
                                                       float(noise_seed)], "SIM_RESET")
         if not self.lockstep:
             self.link.poll(0.05)
-        t = self.intake.vehicle_time_s or 0.0
+        self.intake.start_epoch()
+        t = 0.0
         self.ekf.initialize(t, north, east, heading, speed)
         self.guidance.reset()
         self.safety.reset()

@@ -36,11 +36,24 @@ class TelemetryIntake:
         self.ekf, self.origin = ekf, origin
         self.position_type = "GLOBAL_POSITION_INT" if position_source == "global_position_int" else "LOCAL_POSITION_NED"
         self.max_time_skew_s = max_time_skew_s
-        self.vehicle_time_s: float | None = None  # newest ATTITUDE time seen
+        # Times are seconds since `epoch_ms` (the vehicle time of the last episode reset), computed
+        # from integer milliseconds, so an episode's times are bit-identical whenever it runs.
+        self.epoch_ms = 0
+        self.vehicle_time_ms: int | None = None  # newest ATTITUDE time_boot_ms seen
+        self.vehicle_time_s: float | None = None
         self.truth: Truth | None = None
         self.refused: collections.Counter[str] = collections.Counter()
         self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
         self.last_rudder_pwm: int | None = None
+
+    def start_epoch(self) -> None:
+        """Measure time from now on (an episode starts); older messages become stale."""
+        self.epoch_ms = self.vehicle_time_ms or 0
+        self.vehicle_time_s = 0.0
+        self.last_position_fix = None
+
+    def _seconds(self, time_boot_ms: int) -> float:
+        return (time_boot_ms - self.epoch_ms) / 1000.0
 
     def _plausible_time(self, time_s: float) -> bool:
         if self.vehicle_time_s is not None and time_s > self.vehicle_time_s + self.max_time_skew_s:
@@ -60,20 +73,21 @@ class TelemetryIntake:
             self.last_rudder_pwm = msg.servo1_raw
 
     def _attitude(self, msg: Any) -> None:
-        t = msg.time_boot_ms / 1000.0
+        t = self._seconds(msg.time_boot_ms)
         if not (math.isfinite(msg.yaw) and math.isfinite(msg.yawspeed)) or abs(msg.yaw) > 7:
             self.refused["attitude_invalid"] += 1
             return
         if not self._plausible_time(t):
             return
-        if self.vehicle_time_s is None or t > self.vehicle_time_s:
+        if self.vehicle_time_ms is None or msg.time_boot_ms > self.vehicle_time_ms:
+            self.vehicle_time_ms = msg.time_boot_ms
             self.vehicle_time_s = t
         if self.ekf.initialized:
             self.ekf.update_heading(t, msg.yaw)
             self.ekf.update_yaw_rate(t, msg.yawspeed)
 
     def _position(self, msg: Any) -> None:
-        t = msg.time_boot_ms / 1000.0
+        t = self._seconds(msg.time_boot_ms)
         if msg.get_type() == "GLOBAL_POSITION_INT":
             if not (-90e7 <= msg.lat <= 90e7 and -180e7 <= msg.lon <= 180e7) or (msg.lat == 0 and msg.lon == 0):
                 self.refused["position_invalid"] += 1

@@ -136,6 +136,36 @@ def run_learn(args: argparse.Namespace) -> dict[str, Any]:
     return learner.run(args.episodes)
 
 
+def _station_parser(sub: Any) -> None:
+    p = sub.add_parser("station", help="the trainer's ground station: human console or simulated trainer")
+    _common(p)
+    p.add_argument("--learner", metavar="CONN",
+                   help="learner connection (default: the station side of trainer.learner_endpoint, "
+                        "udpout:127.0.0.1:14560)")
+    p.add_argument("--trainer", choices=["human", "simulated"],
+                   help="human: the curses console; simulated: the headless oracle (default: trainer.kind)")
+    p.add_argument("--seed", type=int, help="seed of the simulated trainer (trainer.seed)")
+    p.set_defaults(run=run_station)
+
+
+def run_station(args: argparse.Namespace) -> dict[str, Any]:
+    from ground_station.console import run_console
+    from ground_station.simulated import run_simulated
+    from ground_station.station import station_connection
+
+    extra = [f"trainer.seed={args.seed}"] if args.seed is not None else []
+    cfg = load_config(args.config, args.overrides + extra).trainer
+    trainer = args.trainer or cfg.kind
+    if trainer == "none":
+        raise BadInput("trainer.kind is none: pass --trainer human or --trainer simulated")
+    connection = args.learner or station_connection(cfg.learner_endpoint)
+    run = run_console if trainer == "human" else run_simulated
+    try:
+        return run(cfg, connection, _stop_on_signals)
+    except ConnectionError as err:
+        raise BadInput(str(err)) from None
+
+
 def _stop_on_signals(stop: Callable[[], None]) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -150,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     _sim_parser(sub)
     _follow_parser(sub)
     _learn_parser(sub)
+    _station_parser(sub)
     return parser
 
 

@@ -19,8 +19,9 @@ Rows (medians over --repeats; each repeat times --steps steps after a warm-up):
 
 `--pin on` pins every process of a row to one core (os.sched_setaffinity); `--pin both` (the
 default) measures unpinned and pinned in the same run. Writes benchmarks/results/lockstep.json.
-`--profile` additionally runs the simulator under cProfile while the bare controller steps it and
-prints where its time goes.
+`--profile` additionally cProfiles the CPU-only round trip (row b_cpu) and prints where the
+simulator's lockstep path spends its time. `--whatif` adds rows w_*: the simulator with
+benchmark-side patches (one datagram per step; a 0.02 s integration step) to size suggestions.
 
     /tmp/venv/bin/python benchmarks/bench_lockstep.py --steps 3000 --repeats 5
 """
@@ -154,30 +155,47 @@ def codec(system_id: int, component_id: int):
 
 
 # --------------------------------------------------------------------------- row a: echo server
-def echo_server_main() -> None:
-    """Child process of row a: answers each COMMAND_LONG like a lockstep simulator would."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    print(sock.getsockname()[1], flush=True)
-    signal.signal(signal.SIGINT, lambda *_: sys.exit(0))
-    mav = codec(1, 1)
-    schedule = telemetry_schedule(0.1)
-    step = 0
-    while True:
-        data, addr = sock.recvfrom(4096)
-        for msg in mav.parse_buffer(data) or []:
+class EchoServer:
+    """Answers each COMMAND_LONG like a lockstep simulator would, with no physics: the step's
+    telemetry (one datagram per message, or all in one datagram if `batched`), then the ack."""
+
+    def __init__(self, batched: bool = False, period_s: float = 0.1):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.batched = batched
+        self.mav = codec(1, 1)
+        self.schedule = telemetry_schedule(period_s)
+        self.step = 0
+
+    def serve_one(self) -> None:
+        data, addr = self.sock.recvfrom(4096)
+        for msg in self.mav.parse_buffer(data) or []:
             if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
                 continue
             frame = int(msg.param1)
-            if frame == step + 1:
-                step = frame
+            if frame == self.step + 1:
+                self.step = frame
+            frames = []
             if frame >= 0:
-                for kind, every in schedule:
-                    if step % every == 0:
-                        sock.sendto(build(kind, step).pack(mav), addr)
-            ack = mavlink.MAVLink_command_ack_message(msg.command, 0, 0, step, msg.get_srcSystem(),
-                                                      msg.get_srcComponent())
-            sock.sendto(ack.pack(mav), addr)
+                frames = [build(kind, self.step).pack(self.mav)
+                          for kind, every in self.schedule if self.step % every == 0]
+            frames.append(mavlink.MAVLink_command_ack_message(
+                msg.command, 0, 0, self.step, msg.get_srcSystem(), msg.get_srcComponent()).pack(self.mav))
+            if self.batched:
+                self.sock.sendto(b"".join(frames), addr)
+            else:
+                for f in frames:
+                    self.sock.sendto(f, addr)
+
+
+def echo_server_main(batched: bool) -> None:
+    """Child process of rows a / a_batched."""
+    server = EchoServer(batched)
+    print(server.port, flush=True)
+    signal.signal(signal.SIGINT, lambda *_: sys.exit(0))
+    while True:
+        server.serve_one()
 
 
 # --------------------------------------------------------------------------- bare controller
@@ -270,11 +288,10 @@ def rudder_of(i: int) -> float:
 
 # --------------------------------------------------------------------------- the rows
 class EchoRow:
-    name = "a"
-
-    def __init__(self):
-        self.proc = subprocess.Popen([sys.executable, __file__, "--_echo-server"], stdout=subprocess.PIPE,
-                                     text=True)
+    def __init__(self, batched: bool = False):
+        self.name = "a_batched" if batched else "a"
+        self.proc = subprocess.Popen([sys.executable, __file__, "--_echo-server",
+                                      "batched" if batched else "single"], stdout=subprocess.PIPE, text=True)
         port = int(self.proc.stdout.readline())
         self.ctl = BareController(peer=("127.0.0.1", port))
         self.ctl.frame = 0
@@ -288,10 +305,53 @@ class EchoRow:
         stop_process(self.proc)
 
 
-def start_sim(port: int, tlog: str, extra: list[str] = (), wrapper: list[str] = ()) -> subprocess.Popen:
+OVERRIDES: list[str] = []  # --set K=V, applied to the simulator and the in-process rows
+
+
+# What-if (benchmark only; vehicle_sim is not changed): the simulator answers each SIM_STEP with
+# one datagram holding the step's telemetry and its COMMAND_ACK, instead of one datagram each.
+BATCHED_SIM = """
+import runpy
+import vehicle_sim.endpoint as E
+
+def emit(self, msg):
+    if msg is None:
+        return
+    frame = msg.pack(self.mav)
+    self.tlog.write(frame)
+    if self._capturing:
+        self.frame_cache.append(frame)
+    batch = getattr(self, '_batch', None)
+    if batch is not None:
+        batch.append(frame)
+        return
+    for link in self.links:
+        link.write(frame)
+
+step = E.VehicleEndpoint.COMMANDS[E.MAV_CMD_SIM_STEP]
+
+def batched_step(self, msg, p):
+    self._batch = []
+    try:
+        step(self, msg, p)
+    finally:
+        data, self._batch = b''.join(self._batch), None
+        if data:
+            for link in self.links:
+                link.write(data)
+
+E.VehicleEndpoint.emit = emit
+E.VehicleEndpoint.COMMANDS[E.MAV_CMD_SIM_STEP] = batched_step
+runpy.run_module('auv_sil', run_name='__main__')
+"""
+
+
+def start_sim(port: int, tlog: str, extra: list[str] = (), wrapper: list[str] = (),
+              launcher: tuple[str, ...] = ("-m", "auv_sil")) -> subprocess.Popen:
+    sets = [arg for kv in OVERRIDES for arg in ("--set", kv)]
     return subprocess.Popen(
-        [sys.executable, *wrapper, "-m", "auv_sil", "sim", "--config", str(CONFIG), "--lockstep",
-         "--out", f"udpout:127.0.0.1:{port}", "--tlog", tlog, "--log-level", "WARNING", *extra],
+        [sys.executable, *wrapper, *launcher, "sim", "--config", str(CONFIG), "--lockstep",
+         "--out", f"udpout:127.0.0.1:{port}", "--tlog", tlog, "--log-level", "WARNING", *sets, *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=tempfile.TemporaryFile(), text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})  # stderr to a file: a full pipe would block it
 
@@ -321,13 +381,13 @@ class SimLinkRow:
 
 
 class SimBareRow:
-    """The simulator stepped by the bare controller (row b_bare)."""
+    """The simulator stepped by the bare controller (row b_bare, and the what-if rows)."""
 
-    name = "b_bare"
-
-    def __init__(self, tlog: str = "", wrapper: list[str] = ()):
+    def __init__(self, tlog: str = "", wrapper: list[str] = (), name: str = "b_bare",
+                 launcher: tuple[str, ...] = ("-m", "auv_sil"), extra: list[str] = ()):
+        self.name = name
         self.ctl = BareController()
-        self.proc = start_sim(self.ctl.port, tlog, wrapper=wrapper)
+        self.proc = start_sim(self.ctl.port, tlog, wrapper=wrapper, launcher=launcher, extra=extra)
         self.pids = [self.proc.pid]
         self.ctl.wait_peer()
         self.ctl.sync()
@@ -350,10 +410,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def sim_config(*extra: str):
+    return load_config(CONFIG, [*OVERRIDES, *extra])
+
+
 def bench_world(steps: int, repeats: int) -> float:
     from vehicle_sim.world import World
 
-    world = World(load_config(CONFIG), 0)
+    world = World(sim_config(), 0)
     rates = []
     for _ in range(repeats):
         def step(i: int) -> None:
@@ -363,13 +427,17 @@ def bench_world(steps: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def bench_endpoint(steps: int, repeats: int) -> float:
+def in_process_endpoint(port: int):
     from vehicle_sim.endpoint import VehicleEndpoint
 
+    config = sim_config("sim.clock=lockstep", "sim.tlog=''")
+    return VehicleEndpoint(config, outputs=[f"udpout:127.0.0.1:{port}"])
+
+
+def bench_endpoint(steps: int, repeats: int) -> float:
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # bound, never read: the kernel drops
     sink.bind(("127.0.0.1", 0))
-    config = load_config(CONFIG, ["sim.clock=lockstep", "sim.tlog=''"])
-    endpoint = VehicleEndpoint(config, outputs=[f"udpout:127.0.0.1:{sink.getsockname()[1]}"])
+    endpoint = in_process_endpoint(sink.getsockname()[1])
     endpoint.armed = True
     rates = []
     try:
@@ -384,52 +452,164 @@ def bench_endpoint(steps: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
+def bench_cpu_round_trips(steps: int, repeats: int) -> tuple[float, float]:
+    """Rows a_cpu / b_cpu: the round trips of rows a / b_bare with both ends in this one process
+    (real sockets, but no waiting and no wake-ups): what the round trip costs in CPU alone."""
+    echo = EchoServer()
+    ctl_a = BareController(peer=("127.0.0.1", echo.port))
+
+    def step_a(i: int) -> None:
+        target = ctl_a.frame + 1
+        ctl_a.send_command(MAV_CMD_SIM_STEP, target, rudder_of(i))
+        echo.serve_one()
+        ctl_a.wait_ack(MAV_CMD_SIM_STEP, target)
+        ctl_a.frame = target
+
+    ctl_b = BareController()
+    endpoint = in_process_endpoint(ctl_b.port)
+    endpoint.heartbeat()
+    ctl_b.wait_peer()
+
+    def round_trip(command: int, *params: float, frame: int | None = None):
+        ctl_b.send_command(command, *params)
+        endpoint.poll(0.0)
+        return ctl_b.wait_ack(command, frame)
+
+    ctl_b.frame = int(round_trip(MAV_CMD_SIM_STEP, -1, math.nan).result_param2)
+    round_trip(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def step_b(i: int) -> None:
+        target = ctl_b.frame + 1
+        round_trip(MAV_CMD_SIM_STEP, target, rudder_of(i), frame=target)
+        ctl_b.frame = target
+
+    rates_a, rates_b = [], []
+    try:
+        for _ in range(repeats):
+            rates_a.append(time_steps(step_a, steps, 100))
+            rates_b.append(time_steps(step_b, steps, 100))
+    finally:
+        endpoint.close()
+        for sock in (ctl_a, ctl_b):
+            sock.close()
+        echo.sock.close()
+    return statistics.median(rates_a), statistics.median(rates_b)
+
+
 # --------------------------------------------------------------------------- profiling
-def profile_sim(steps: int, pin: bool, top: int = 25) -> dict:
-    """Run the simulator under cProfile while the bare controller steps it; top functions."""
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "sim.prof"
-        row = SimBareRow(wrapper=["-m", "cProfile", "-o", str(out)])
-        try:
-            with Pinning(pin, *row.pids):
-                rate = row.run(steps, 200)
-        finally:
-            row.close()
-        stats = pstats.Stats(str(out))
-    total = stats.total_tt
-    rows = []
+PROFILE_GROUPS = [  # (label, functions whose cumulative time makes the group), sim side first
+    ("sim: everything (VehicleEndpoint.poll)", ["endpoint.py:poll"]),
+    ("sim:   select() + read + parse (mav.read_messages)", ["select", "mav.py:read_messages"]),
+    ("sim:   dispatch (handle/on_command/cmd_sim_step own)", ["endpoint.py:handle", "endpoint.py:on_command",
+                                                           "endpoint.py:cmd_sim_step"]),
+    ("sim:   physics + current + sensors (World.step)", ["world.py:step"]),
+    ("sim:     of which dynamics (Vehicle.advance)", ["dynamics.py:advance"]),
+    ("sim:     of which sensors (World._measure)", ["world.py:_measure"]),
+    ("sim:   build telemetry messages (TelemetryBuilder)", ["telemetry.py:*"]),
+    ("sim:   emit: pack + sendto + tlog (emit)", ["endpoint.py:emit"]),
+    ("sim:     of which sendto (mavudp.write)", ["mavutil.py:write"]),
+    ("controller: send SIM_STEP + read until its ack", ["bench_lockstep.py:send_command",
+                                                       "bench_lockstep.py:wait_ack"]),
+]
+
+
+def profile_in_process(steps: int) -> dict:
+    """cProfile the CPU-only round trip of row b_cpu (simulator endpoint + bare controller in one
+    process, real sockets); groups of the simulator's lockstep path in microseconds per step."""
+    import cProfile
+
+    ctl = BareController()
+    endpoint = in_process_endpoint(ctl.port)
+    endpoint.heartbeat()
+    ctl.wait_peer()
+
+    def round_trip(command: int, *params: float, frame: int | None = None):
+        ctl.send_command(command, *params)
+        endpoint.poll(0.0)
+        return ctl.wait_ack(command, frame)
+
+    ctl.frame = int(round_trip(MAV_CMD_SIM_STEP, -1, math.nan).result_param2)
+    round_trip(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def step(i: int) -> None:
+        target = ctl.frame + 1
+        round_trip(MAV_CMD_SIM_STEP, target, rudder_of(i), frame=target)
+        ctl.frame = target
+
+    unprofiled = time_steps(step, steps, 200)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    profiled = time_steps(step, steps, 0)
+    profiler.disable()
+    endpoint.close()
+    ctl.close()
+    stats = pstats.Stats(profiler)
+    funcs = []
     for (filename, line, func), (cc, nc, tt, ct, _) in stats.stats.items():
-        rows.append({"function": f"{Path(filename).name}:{line}({func})", "calls": nc,
-                     "tottime_us_per_step": tt / (steps + 200) * 1e6,
-                     "cumtime_us_per_step": ct / (steps + 200) * 1e6})
-    by_tot = sorted(rows, key=lambda r: -r["tottime_us_per_step"])[:top]
-    wanted = ("endpoint.py", "mav.py", "mavutil.py", "world.py", "telemetry.py", "tlog.py",
-              "dynamics.py", "sensors.py", "mavlink", "select", "socket", "recvfrom", "sendto")
-    by_cum = sorted((r for r in rows if any(w in r["function"] for w in wanted)),
-                    key=lambda r: -r["cumtime_us_per_step"])[:top]
-    return {"steps_per_s_under_profiler": rate, "profiled_total_s": total,
-            "top_tottime": by_tot, "top_cumtime": by_cum}
+        funcs.append((f"{Path(filename).name}:{func}", f"{Path(filename).name}:{line}({func})", nc, tt, ct))
+
+    def matches(key: str, pattern: str) -> bool:
+        if pattern.endswith(":*"):
+            return key.startswith(pattern[:-1])
+        return key == pattern or (":" not in pattern and pattern in key)
+
+    per_step = 1e6 / steps
+    groups = []
+    for label, patterns in PROFILE_GROUPS:
+        if "own" in label:
+            us = sum(f[3] for f in funcs if any(matches(f[0], p) for p in patterns)) * per_step
+        elif patterns == ["telemetry.py:*"]:  # builders are leaves called from emit_due_streams
+            us = sum(f[4] for f in funcs if f[0].startswith("telemetry.py:") and
+                     f[0].split(":")[1] in ("attitude", "global_position_int", "local_position_ned",
+                                           "servo_output_raw", "sys_status", "system_time", "sim_state"))
+            us *= per_step
+        else:
+            us = sum(f[4] for f in funcs if any(matches(f[0], p) for p in patterns)) * per_step
+        groups.append({"group": label, "us_per_step_profiled": round(us, 1)})
+    sim_files = ("endpoint.py", "world.py", "dynamics.py", "sensors.py", "telemetry.py", "mav.py",
+                 "mavutil.py", "current.py", "tlog.py")
+    top = sorted((f for f in funcs if f[0].split(":")[0] in sim_files or "sendto" in f[0] or "recv" in f[0]),
+                 key=lambda f: -f[3])[:20]
+    return {
+        "steps": steps,
+        "us_per_step_unprofiled": round(1e6 / unprofiled, 1),
+        "us_per_step_profiled": round(1e6 / profiled, 1),
+        "groups": groups,
+        "top_own_time": [{"function": f[1], "calls_per_step": round(f[2] / steps, 2),
+                          "own_us_per_step": round(f[3] * per_step, 1),
+                          "cum_us_per_step": round(f[4] * per_step, 1)} for f in top],
+    }
 
 
 def print_profile(prof: dict) -> None:
-    print(f"\ncProfile of the simulator (bare controller, {prof['steps_per_s_under_profiler']:.0f} steps/s "
-          f"under the profiler), microseconds per step:")
-    print(f"{'tottime':>9} {'cumtime':>9}  function")
-    for r in prof["top_cumtime"]:
-        print(f"{r['tottime_us_per_step']:9.1f} {r['cumtime_us_per_step']:9.1f}  {r['function']}")
-    print("top by own time:")
-    for r in prof["top_tottime"][:15]:
-        print(f"{r['tottime_us_per_step']:9.1f} {r['cumtime_us_per_step']:9.1f}  {r['function']}")
+    print(f"\ncProfile, CPU-only round trip (b_cpu): {prof['us_per_step_unprofiled']} us/step unprofiled, "
+          f"{prof['us_per_step_profiled']} us/step under cProfile (its overhead inflates small calls)")
+    for g in prof["groups"]:
+        print(f"  {g['us_per_step_profiled']:8.1f} us/step  {g['group']}")
+    print("  top own time (simulator side):")
+    for f in prof["top_own_time"][:12]:
+        print(f"  {f['own_us_per_step']:8.1f} own {f['cum_us_per_step']:8.1f} cum  {f['calls_per_step']:5.2f}/step  "
+              f"{f['function']}")
 
 
 # --------------------------------------------------------------------------- main
-def measure(pinned: bool, steps: int, repeats: int, warmup: int) -> dict:
+RK_02 = ["--set", "vehicle.integration_step_s=0.02"]
+WHATIF_ROWS = {
+    "w_batched": ("   what-if: sim sends 1 datagram/step (bare ctl)", {"launcher": ("-c", BATCHED_SIM)}),
+    "w_rk02": ("   what-if: integration_step_s 0.02 (bare ctl)", {"extra": RK_02}),
+    "w_both": ("   what-if: both (bare controller)", {"launcher": ("-c", BATCHED_SIM), "extra": RK_02}),
+}
+
+
+def measure(pinned: bool, steps: int, repeats: int, warmup: int, whatif: bool = False) -> dict:
     rows = {}
     made = []
+    tlog = Path(tempfile.gettempdir()) / f"bench-lockstep-{os.getpid()}.tlog"
     try:
-        made = [EchoRow(), SimLinkRow("b", ""), SimLinkRow("b_tlog", str(Path(tempfile.gettempdir()) /
-                                                                         f"bench-lockstep-{os.getpid()}.tlog")),
+        made = [EchoRow(), EchoRow(batched=True), SimLinkRow("b", ""), SimLinkRow("b_tlog", str(tlog)),
                 SimBareRow()]
+        if whatif:
+            made += [SimBareRow(name=name, **kw) for name, (_, kw) in WHATIF_ROWS.items()]
         rates: dict[str, list[float]] = {r.name: [] for r in made}
         for _ in range(repeats):  # interleaved, so drifting load hits every row alike
             for row in made:
@@ -437,16 +617,21 @@ def measure(pinned: bool, steps: int, repeats: int, warmup: int) -> dict:
                     rates[row.name].append(row.run(steps, warmup))
         for name, values in rates.items():
             rows[name] = {"steps_per_s": statistics.median(values), "all": [round(v, 1) for v in values]}
-        rows["b_bare"]["datagrams_per_step"] = round(made[-1].datagrams_per_step, 3)
-        made[0].ctl.datagrams = 0
-        made[0].run(200, 0)
-        rows["a"]["datagrams_per_step"] = round(made[0].ctl.datagrams / 200, 3)
+        for row in made:
+            if isinstance(row, SimBareRow):
+                rows[row.name]["datagrams_per_step"] = round(row.datagrams_per_step, 3)
+        for echo in made[:2]:
+            echo.ctl.datagrams = 0
+            echo.run(200, 0)
+            rows[echo.name]["datagrams_per_step"] = round(echo.ctl.datagrams / 200, 3)
     finally:
         for row in made:
             row.close()
-        tlog = Path(tempfile.gettempdir()) / f"bench-lockstep-{os.getpid()}.tlog"
         tlog.unlink(missing_ok=True)
     with Pinning(pinned):
+        a_cpu, b_cpu = bench_cpu_round_trips(steps, repeats)
+        rows["a_cpu"] = {"steps_per_s": a_cpu}
+        rows["b_cpu"] = {"steps_per_s": b_cpu}
         rows["c"] = {"steps_per_s": bench_world(steps * 5, repeats)}
         rows["c_endpoint"] = {"steps_per_s": bench_endpoint(steps * 2, repeats)}
     return rows
@@ -454,9 +639,12 @@ def measure(pinned: bool, steps: int, repeats: int, warmup: int) -> dict:
 
 LABELS = {
     "a": "a  ping-pong ceiling (bare pymavlink, 2 procs)",
+    "a_batched": "   ... one datagram per step (frames batched)",
     "b": "b  sim --lockstep + VehicleLink.step",
     "b_tlog": "   ... with the sim's tlog on",
     "b_bare": "   sim --lockstep + bare controller",
+    "a_cpu": "   CPU only: a's round trip in one process",
+    "b_cpu": "   CPU only: b_bare's round trip in one process",
     "c": "c  World.step in-process",
     "c_endpoint": "   VehicleEndpoint.step in-process (no rx)",
 }
@@ -464,21 +652,25 @@ LABELS = {
 
 def print_table(results: dict, period_s: float) -> None:
     modes = list(results)
-    header = f"{'row':<48}" + "".join(f"{m + ' steps/s':>18}{'RTF':>8}" for m in modes)
+    labels = dict(LABELS)
+    if "w_batched" in results[modes[0]]:
+        labels.update({k: label for k, (label, _) in WHATIF_ROWS.items()})
+    header = f"{'row':<50}" + "".join(f"{m + ' steps/s':>18}{'RTF':>7}" for m in modes)
     print(header)
     print("-" * len(header))
-    for key, label in LABELS.items():
-        line = f"{label:<48}"
+    for key, label in labels.items():
+        line = f"{label:<50}"
         for m in modes:
             v = results[m][key]["steps_per_s"]
-            line += f"{v:18.0f}{v * period_s:8.0f}"
+            line += f"{v:18.0f}{v * period_s:7.0f}"
         print(line)
+    print(f"RTF = simulated s per wall s at a {period_s:g} s control period")
     for m in modes:
         r = results[m]
-        print(f"[{m}] b/a = {r['b']['steps_per_s'] / r['a']['steps_per_s']:.0%} (target >= 60%), "
-              f"b_tlog/a = {r['b_tlog']['steps_per_s'] / r['a']['steps_per_s']:.0%}, "
-              f"b_bare/a = {r['b_bare']['steps_per_s'] / r['a']['steps_per_s']:.0%}; "
-              f"datagrams/step a {r['a']['datagrams_per_step']} vs sim {r['b_bare']['datagrams_per_step']}")
+        ratio = lambda k, d="a": r[k]["steps_per_s"] / r[d]["steps_per_s"]  # noqa: E731
+        print(f"[{m}] b/a = {ratio('b'):.0%} (target >= 60%); b_tlog/a = {ratio('b_tlog'):.0%}; "
+              f"b_bare/a = {ratio('b_bare'):.0%}; b_cpu/a_cpu = {ratio('b_cpu', 'a_cpu'):.0%}; "
+              f"datagrams/step: a {r['a']['datagrams_per_step']}, sim {r['b_bare']['datagrams_per_step']}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -489,24 +681,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pin", choices=["off", "on", "both"], default="both",
                         help="pin both processes of a row to one core (default: measure both ways)")
     parser.add_argument("--profile", action="store_true", help="also cProfile the simulator's lockstep path")
+    parser.add_argument("--whatif", action="store_true",
+                        help="also measure the simulator with one datagram per step and/or "
+                             "vehicle.integration_step_s=0.02 (benchmark-side patches, rows w_*)")
     parser.add_argument("--out", type=Path, default=RESULTS, help=f"JSON results (default {RESULTS})")
-    parser.add_argument("--_echo-server", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--set", dest="overrides", metavar="K=V", action="append", default=[],
+                        help="config override for the simulator and in-process rows (what-if runs)")
+    parser.add_argument("--_echo-server", choices=["single", "batched"], help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args._echo_server:
-        echo_server_main()
+        echo_server_main(args._echo_server == "batched")
         return 0
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be >= 1")
-    period_s = load_config(CONFIG).sim.control_period_s
+    OVERRIDES.extend(args.overrides)
+    period_s = sim_config().sim.control_period_s
     modes = {"off": ["unpinned"], "on": ["pinned"], "both": ["unpinned", "pinned"]}[args.pin]
     started = datetime.datetime.now().astimezone()
-    results = {m: measure(m == "pinned", args.steps, args.repeats, args.warmup) for m in modes}
+    results = {m: measure(m == "pinned", args.steps, args.repeats, args.warmup, args.whatif) for m in modes}
     print_table(results, period_s)
     report = {
         "benchmark": "lockstep", "date": started.isoformat(timespec="seconds"), "machine": machine(),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "steps": args.steps, "repeats": args.repeats, "warmup": args.warmup,
-        "control_period_s": period_s, "rows": LABELS, "results": {},
+        "steps": args.steps, "repeats": args.repeats, "warmup": args.warmup, "overrides": args.overrides,
+        "control_period_s": period_s, "results": {},
+        "rows": {**LABELS, **({k: v[0].strip() for k, v in WHATIF_ROWS.items()} if args.whatif else {})},
     }
     for m, rows in results.items():
         a = rows["a"]["steps_per_s"]
@@ -515,10 +714,12 @@ def main(argv: list[str] | None = None) -> int:
             "ratio_b_over_a": rows["b"]["steps_per_s"] / a,
             "ratio_b_tlog_over_a": rows["b_tlog"]["steps_per_s"] / a,
             "ratio_b_bare_over_a": rows["b_bare"]["steps_per_s"] / a,
+            "ratio_b_cpu_over_a_cpu": rows["b_cpu"]["steps_per_s"] / rows["a_cpu"]["steps_per_s"],
             "real_time_factor_b": rows["b"]["steps_per_s"] * period_s,
         }
     if args.profile:
-        prof = profile_sim(args.steps, pin=args.pin != "off")
+        with Pinning(args.pin != "off"):
+            prof = profile_in_process(args.steps)
         print_profile(prof)
         report["profile"] = prof
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -20,7 +20,8 @@ log = logging.getLogger("learner.station")
 
 @dataclass
 class HumanReward:
-    stamp_s: float
+    stamp_ms: int
+    """The vehicle time (time_boot_ms) the trainer was looking at."""
     value: float
     sender: tuple[int, int]
 
@@ -67,12 +68,13 @@ class StationLink:
 
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        from_station = sender == (self.cfg.station_system_id, self.cfg.station_component_id)
+        if from_station:
+            self.last_heard = time.monotonic()
         if kind not in ("NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
             return
-        sender = (msg.get_srcSystem(), msg.get_srcComponent())
         name = feedback.name_of(msg)
-        from_station = sender == (self.cfg.station_system_id, self.cfg.station_component_id)
-        self.last_heard = time.monotonic()
         if kind == "NAMED_VALUE_FLOAT" and name in (feedback.HUMAN_REWARD, feedback.HUMAN_NONE):
             if not from_station:
                 self.refused += 1
@@ -86,9 +88,9 @@ class StationLink:
                 self.ack(msg.time_boot_ms, self.seen[key])
                 return
             if not (math.isfinite(msg.value) and any(abs(msg.value - v) < 1e-3 for v in feedback.ALLOWED_REWARDS)):
-                self.resolve(HumanReward(msg.time_boot_ms / 1000, msg.value, sender), feedback.REFUSED_VALUE, [])
+                self.resolve(HumanReward(msg.time_boot_ms, round(msg.value, 4), sender), feedback.REFUSED_VALUE, [])
                 return
-            self.pending.append(HumanReward(msg.time_boot_ms / 1000, float(round(msg.value, 3)), sender))
+            self.pending.append(HumanReward(msg.time_boot_ms, float(round(msg.value, 3)), sender))
         elif kind == "NAMED_VALUE_INT" and from_station:
             if name == feedback.PAUSE:
                 self.paused = bool(msg.value)
@@ -98,7 +100,7 @@ class StationLink:
     def resolve(self, reward: HumanReward, result: int, credited: list[tuple[int, float]],
                 step: int | None = None, episode: int | None = None) -> None:
         """Log (first) then acknowledge one human reward."""
-        record = {"wall_time": time.time(), "stamp_s": reward.stamp_s, "value": reward.value,
+        record = {"wall_time": time.time(), "stamp_ms": reward.stamp_ms, "value": reward.value,
                   "sender": list(reward.sender), "result": result,
                   "reason": feedback.REFUSAL_CODES.get(result, "credited"),
                   "credited": [[tid, round(w, 6)] for tid, w in credited],
@@ -107,21 +109,26 @@ class StationLink:
         self.log_file.flush()
         if result < 0:
             self.refused += 1
-        stamp_ms = round(reward.stamp_s * 1000)
-        self.seen[(stamp_ms, reward.value)] = result
-        self.ack(stamp_ms, result)
+        self.seen[(reward.stamp_ms, reward.value)] = result
+        self.ack(reward.stamp_ms, result)
 
     def ack(self, stamp_ms: int, result: int) -> None:
         self.send(mavlink.MAVLink_named_value_int_message(stamp_ms, feedback.ACK.encode(), int(result)))
 
-    def status(self, time_s: float, values: dict[str, float]) -> None:
-        stamp = round(time_s * 1000)
+    def status(self, stamp_ms: int, values: dict[str, float]) -> None:
+        """Publish a step's status stamped with its vehicle time (time_boot_ms)."""
         for name, value in values.items():
-            self.send(mavlink.MAVLink_named_value_float_message(stamp, name.encode(), float(value)))
+            self.send(mavlink.MAVLink_named_value_float_message(stamp_ms, name.encode(), float(value)))
 
-    def wait_verdict(self, time_s: float, timeout_s: float) -> bool:
-        """Lockstep sync: wait until the station judged the step at time_s."""
-        stamp = round(time_s * 1000)
+    def wait_heard(self, timeout_s: float) -> bool:
+        """Wait until the station has said something (a udpin endpoint cannot send before)."""
+        deadline = time.monotonic() + timeout_s
+        while self.last_heard is None and time.monotonic() < deadline:
+            self.poll(0.1)
+        return self.last_heard is not None
+
+    def wait_verdict(self, stamp: int, timeout_s: float) -> bool:
+        """Lockstep sync: wait until the station judged the step stamped `stamp` (ms)."""
         deadline = time.monotonic() + timeout_s
         while stamp not in self.verdict_times_ms:
             remaining = deadline - time.monotonic()

@@ -140,6 +140,9 @@ class Learner:
         rows = []
         try:
             self.bridge.connect()
+            if self.station is not None and not self.station.wait_heard(self.config.trainer.connect_timeout_s):
+                log.warning("no ground station heard within %gs: training without it",
+                            self.config.trainer.connect_timeout_s)
             while self.episode < episodes and not self.stop_requested:
                 row = self.run_episode(self.episode + 1)
                 if row is None:  # interrupted mid-episode
@@ -213,12 +216,14 @@ class Learner:
                          epsilon: float, stats: EpisodeStats) -> None:
         """Publish the judged step, wait for its verdict in lockstep, credit what arrived."""
         station = self.station
-        station.status(obs.time_s, {
+        epoch_ms = self.bridge.intake.epoch_ms  # the wire carries the vehicle's own clock
+        stamp_ms = epoch_ms + round(obs.time_s * 1000)
+        station.status(stamp_ms, {
             "EPISODE": episode, "STEP": step, "EPSILON": epsilon, "D": obs.d, "C": obs.course,
             "C_D": obs.desired_course, "CRS_ERR": obs.course_error, "RUDDER": rudder, "REWARD": reward,
             "LOSS": stats.losses[-1] if stats.losses else 0.0})
         if self.bridge.lockstep and self.config.trainer.lockstep_sync and self.config.trainer.kind == "simulated":
-            if not station.wait_verdict(obs.time_s, self.config.trainer.sync_timeout_s):
+            if not station.wait_verdict(stamp_ms, self.config.trainer.sync_timeout_s):
                 self.verdicts_missed += 1
         else:
             station.poll(0.0)
@@ -227,7 +232,7 @@ class Learner:
             self.checkpoint()
         keep = []
         for reward_msg in station.pending:
-            credit = self.credit.assign(reward_msg.stamp_s)
+            credit = self.credit.assign((reward_msg.stamp_ms - epoch_ms) / 1000.0)
             if credit.reason == "future":
                 keep.append(reward_msg)
                 continue

@@ -264,7 +264,7 @@ def test_make_path_defaults_line_north_150m():
 def test_make_path_from_overrides():
     sin = make_path(load_config(None, ["path.task=sinusoid", "path.direction_deg=90"]).path)
     assert isinstance(sin, Sinusoid)
-    assert (sin.amplitude, sin.wavelength, sin.length) == (10.0, 60.0, 150.0)
+    assert (sin.amplitude, sin.wavelength, sin.length) == (10.0, 100.0, 150.0)
     assert sin.base_course == pytest.approx(math.pi / 2)
     wp = make_path(load_config(None, ["path.task=waypoints", "path.waypoints=[[0,0],[30,40]]"]).path)
     assert isinstance(wp, Polyline) and wp.length == pytest.approx(50.0)

@@ -144,6 +144,8 @@ class VehicleEndpoint:
             self.world.set_rudder(0.0)
             self.counters["failsafe"] += 1
             why = "heartbeat" if heartbeat_lost else "setpoint"
+            if heartbeat_lost:  # watch heartbeats again only once the controller sends them again
+                self.last_controller_heartbeat = None
             self.statustext(f"FAILSAFE: no {why} for {timeout:g}s, rudder neutral",
                             mavlink.MAV_SEVERITY_CRITICAL)
 
@@ -354,6 +356,9 @@ class VehicleEndpoint:
             self.world.reset(north, east, math.radians(heading_deg), speed)
             self.telemetry.last_fix = None  # a fix from before the reset describes another pose
             self.counters["reset"] += 1
+            now_us = self.world.step_count * self.period_us
+            for msg_id, interval in self.intervals_us.items():  # streams restart in phase with the episode
+                self.next_due_us[msg_id] = now_us + (interval or 0)
             self.frame_cache = []
             self._capturing = True
             try:

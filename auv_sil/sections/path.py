@@ -30,7 +30,7 @@ class PathConfig:
     amplitude_m: float = 10.0
     """Sinusoid amplitude A in y = A sin(2 pi x / lambda), m; y is to starboard of the base
     direction (0 gives a straight line)."""
-    wavelength_m: float = 60.0
+    wavelength_m: float = 100.0
     """Sinusoid wavelength lambda, m."""
     waypoints: tuple[tuple[float, ...], ...] = ()
     """task=waypoints: [[north, east], ...] in m, at least 2 distinct points; empty: lawnmower."""

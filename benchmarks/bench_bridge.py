@@ -1,0 +1,506 @@
+#!/usr/bin/env python
+"""The bridge: estimator accuracy against the simulator's truth, and what the bridge costs per step.
+
+Parts (each writes its section of benchmarks/results/bridge.json; --part all runs both):
+
+  accuracy  `auv-sil sim --lockstep` in a subprocess (configs/line.yaml, default sensor noise,
+            seed 0) driven by a Bridge + LosPid for --steps steps (36000 = 1 h simulated) in ONE
+            episode (the EKF is never re-initialised), on a long line and on a sinusoid the vehicle
+            can turn with (A 10 m, lambda 120 m). Each step compares with SIM_STATE truth:
+              ekf      the EKF estimate at the step (what the features use),
+              raw_held the latest raw position fix (intake.last_position_fix) held between fixes,
+                       and the latest raw ATTITUDE heading,
+            and at the fix instants only (1 Hz): ekf_at_fix vs raw_fix (the fix itself).
+            Drift: the same figures per 5-minute window, and the 2-dof NEES of the position
+            (e' P^-1 e; 2 on average for a consistent filter). The telemetry the bridge received
+            is then replayed offline into fresh TelemetryIntake + NavigationEKF with other
+            `estimator.velocity_noise_m_s` values (same data, so the comparison is exact; the
+            replay of the default value reproduces the online figures).
+  cost      per-step bridge cost: the datagrams of a recorded lockstep run are re-sent step by
+            step to a Bridge's UDP socket on 127.0.0.1 and timed around link.poll (receive +
+            parse + intake + EKF) and observe (estimate + guidance + features + reward); a pass
+            with the listeners removed gives receive + parse alone. And the closed lockstep loop
+            (sim + Bridge.step + LosPid) in steps/s beside the bare loop (the same simulator and
+            VehicleLink, `link.step(0.0)` with no listeners: no intake, EKF or features),
+            alternating in one run; the fraction of throughput the bridge costs is
+            1 - closed / bare. Medians over --repeats.
+
+    /tmp/venv/bin/python benchmarks/bench_bridge.py --part all
+    /tmp/venv/bin/python benchmarks/bench_bridge.py --part accuracy --steps 6000 --tasks line
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from auv_sil.config import load_config  # noqa: E402
+from auv_sil.mav import mavlink  # noqa: E402
+from autopilot_bridge.bridge import Bridge  # noqa: E402
+from autopilot_bridge.controllers import LosPid  # noqa: E402
+from autopilot_bridge.estimator import NavigationEKF, wrap_angle  # noqa: E402
+from autopilot_bridge.intake import TelemetryIntake  # noqa: E402
+
+CONFIG = REPO / "configs" / "line.yaml"
+RESULTS = REPO / "benchmarks" / "results" / "bridge.json"
+NAV_TYPES = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "SIM_STATE", "GPS_GLOBAL_ORIGIN")
+TASKS = {
+    "line": ["path.task=line", "path.length_m=6000"],
+    "sinusoid": ["path.task=sinusoid", "path.length_m=6000", "path.amplitude_m=10",
+                 "path.wavelength_m=120"],
+}
+COMMON = ["safety.geofence_radius_m=100000", "safety.geofence_cross_track_m=1000"]
+START_OFFSET_M = 10.0
+WINDOW_STEPS = 3000  # 5 minutes at 0.1 s
+
+
+# --------------------------------------------------------------------------- helpers
+def machine() -> dict:
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"nproc": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
+            "platform": platform.platform(), "loadavg_at_start": list(os.getloadavg())}
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_sim(port: int, *sets: str) -> subprocess.Popen:
+    args = [sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIG), "--lockstep",
+            "--out", f"udpout:127.0.0.1:{port}", "--tlog", "", "--seed", "0"]
+    for s in sets:
+        args += ["--set", s]
+    return subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def stop_sim(proc: subprocess.Popen) -> None:
+    """Stop the simulator we started, by its pid."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def rms(values) -> float:
+    a = np.asarray(values, dtype=float)
+    return float(np.sqrt(np.mean(a * a))) if a.size else math.nan
+
+
+def r4(x: float) -> float:
+    return round(float(x), 4)
+
+
+def controller(config) -> LosPid:
+    g = config.guidance
+    return LosPid(g.pid_kp, g.pid_ki, g.pid_kd, math.radians(config.safety.max_rudder_deg))
+
+
+def start_pose(bridge: Bridge) -> tuple[float, float, float, float]:
+    """10 m to starboard of the path start, on the path's course, at cruise speed."""
+    p = bridge.path.paper_point(*bridge.path.start)
+    course = p.tangent_course
+    return (p.north - START_OFFSET_M * math.sin(course), p.east + START_OFFSET_M * math.cos(course),
+            course, 1.5)
+
+
+def begin_episode_offline(bridge: Bridge, pose) -> None:
+    """Bridge.begin_episode without the SIM_RESET command (no vehicle on the other end)."""
+    bridge.link.command_ok = lambda *a, **k: None
+    bridge.lockstep = True
+    bridge.begin_episode(*pose)
+
+
+# --------------------------------------------------------------------------- accuracy
+class Recorder:
+    """Keeps what the bridge received: nav datagrams for the replay, all of them for the cost part."""
+
+    def __init__(self, keep_all_steps: int):
+        self.step = 0
+        self.nav: list[tuple[int, bytes]] = []
+        self.all: list[list[bytes]] = [[]]
+        self.keep_all_steps = keep_all_steps
+        self.attitude_yaw: float | None = None
+
+    def __call__(self, msg) -> None:
+        kind = msg.get_type()
+        buf = bytes(msg.get_msgbuf())
+        if kind in NAV_TYPES:
+            self.nav.append((self.step, buf))
+        if kind == "ATTITUDE":
+            self.attitude_yaw = msg.yaw
+        if self.step <= self.keep_all_steps:
+            while len(self.all) <= self.step:
+                self.all.append([])
+            self.all[self.step].append(buf)
+
+
+class Errors:
+    """Per-step errors against truth (the same code online and in the replay)."""
+
+    def __init__(self):
+        self.ekf_pos, self.held_pos, self.ekf_head, self.raw_head, self.nees = [], [], [], [], []
+        self.ekf_at_fix, self.raw_fix = [], []
+        self.pos_std = []
+        self._last_fix_time = None
+
+    def add(self, est, truth, fix, raw_yaw) -> None:
+        en, ee = est.north - truth.north, est.east - truth.east
+        self.ekf_pos.append(math.hypot(en, ee))
+        self.ekf_head.append(abs(wrap_angle(est.heading - truth.heading)))
+        (pnn, pne), (_, pee) = est.position_covariance
+        det = pnn * pee - pne * pne
+        self.nees.append((pee * en * en - 2 * pne * en * ee + pnn * ee * ee) / det if det > 0 else math.nan)
+        self.pos_std.append(math.sqrt(max(pnn + pee, 0.0) / 2))
+        if raw_yaw is not None:
+            self.raw_head.append(abs(wrap_angle(raw_yaw - truth.heading)))
+        if fix is not None:
+            t_fix, fn, fe = fix
+            self.held_pos.append(math.hypot(fn - truth.north, fe - truth.east))
+            if t_fix != self._last_fix_time and abs(t_fix - truth.time_s) < 1e-6:
+                self._last_fix_time = t_fix
+                self.raw_fix.append(self.held_pos[-1])
+                self.ekf_at_fix.append(self.ekf_pos[-1])
+
+    def summary(self) -> dict:
+        def stats(v, deg=False):
+            a = np.degrees(v) if deg else np.asarray(v)
+            return {"rms": r4(rms(a)), "median": r4(np.median(a)), "p95": r4(np.percentile(a, 95)),
+                    "max": r4(np.max(a)), "n": int(a.size)}
+
+        out = {
+            "position_m": {"ekf": stats(self.ekf_pos), "raw_held": stats(self.held_pos),
+                           "ekf_at_fix": stats(self.ekf_at_fix), "raw_fix": stats(self.raw_fix)},
+            "heading_deg": {"ekf": stats(self.ekf_head, True), "raw": stats(self.raw_head, True)},
+            "nees_position_mean": r4(np.nanmean(self.nees)),
+        }
+        p = out["position_m"]
+        out["position_rms_reduction"] = {
+            "ekf_vs_raw_held": r4(1 - p["ekf"]["rms"] / p["raw_held"]["rms"]),
+            "ekf_vs_raw_fix_at_fix_instants": r4(1 - p["ekf_at_fix"]["rms"] / p["raw_fix"]["rms"]),
+        }
+        h = out["heading_deg"]
+        out["heading_rms_reduction"] = r4(1 - h["ekf"]["rms"] / h["raw"]["rms"])
+        windows = []
+        for i in range(0, len(self.ekf_pos), WINDOW_STEPS):
+            sl = slice(i, i + WINDOW_STEPS)
+            windows.append({"from_min": round(i * 0.1 / 60, 1),
+                            "ekf_pos_rms_m": r4(rms(self.ekf_pos[sl])),
+                            "ekf_pos_max_m": r4(max(self.ekf_pos[sl])),
+                            "ekf_heading_rms_deg": r4(math.degrees(rms(self.ekf_head[sl]))),
+                            "pos_std_mean_m": r4(np.mean(self.pos_std[sl])),
+                            "nees_mean": r4(np.nanmean(self.nees[sl]))})
+        out["windows_5min"] = windows
+        return out
+
+
+def closed_loop_run(task: str, steps: int, keep_all_steps: int = 0) -> dict:
+    """One long lockstep episode; returns online errors, gating counters and the recording."""
+    overrides = COMMON + TASKS[task]
+    config = load_config(CONFIG, overrides)
+    port = free_port()
+    sim = start_sim(port)
+    bridge = Bridge(config, f"udpin:127.0.0.1:{port}")
+    rec = Recorder(keep_all_steps)
+    bridge.link.listeners.insert(0, rec)
+    ctl = controller(config)
+    errors = Errors()
+    try:
+        bridge.connect()
+        pose = start_pose(bridge)
+        obs = bridge.begin_episode(*pose)
+        begin_index = len(rec.nav)
+        started = time.perf_counter()
+        xte = []
+        for _ in range(steps):
+            rec.step += 1
+            obs = bridge.step(ctl(obs, config.link.control_period_s))
+            errors.add(obs.estimate, obs.truth, bridge.intake.last_position_fix, rec.attitude_yaw)
+            xte.append(obs.truth_cross_track)
+        wall = time.perf_counter() - started
+        counters = {k: v for k, v in sorted(bridge.ekf.counters.items()) if v}
+        refused = dict(bridge.intake.refused)
+    finally:
+        bridge.close()
+        stop_sim(sim)
+    gated = counters.get("velocity_gated", 0)
+    velocity_total = gated + counters.get("velocity_accepted", 0) + counters.get("velocity_reacquired", 0)
+    return {
+        "overrides": overrides, "pose": pose, "begin_index": begin_index, "recorder": rec,
+        "errors": errors, "wall_s": wall, "counters": counters, "refused": refused,
+        "velocity_gated_fraction": gated / velocity_total if velocity_total else math.nan,
+        "truth_cross_track_rms_m": rms(xte[300:]),  # after the 30 s start transient
+    }
+
+
+def replay(run: dict, estimator_overrides: list[str]) -> tuple[Errors, dict]:
+    """The recorded nav telemetry into a fresh intake + EKF built from the same config + overrides."""
+    config = load_config(CONFIG, run["overrides"] + estimator_overrides)
+    ekf = NavigationEKF(config.estimator)
+    from auv_sil.geodesy import GeodeticOrigin
+
+    link = config.link
+    origin = GeodeticOrigin(link.origin_lat_deg, link.origin_lon_deg, link.origin_alt_m)
+    intake = TelemetryIntake(ekf, origin, link.position_source, link.max_time_skew_s)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    errors = Errors()
+    raw_yaw = None
+    nav = run["recorder"].nav
+    current = 0
+
+    def feed(buf: bytes) -> None:
+        nonlocal raw_yaw, origin
+        for msg in parser.parse_buffer(buf) or []:
+            if msg.get_type() == "GPS_GLOBAL_ORIGIN":
+                origin = GeodeticOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000)
+                intake.origin = origin
+            if msg.get_type() == "ATTITUDE":
+                raw_yaw = msg.yaw
+            intake.feed(msg)
+
+    for step, buf in nav[:run["begin_index"]]:
+        feed(buf)
+    if hasattr(intake, "start_epoch"):
+        intake.start_epoch()
+    ekf.initialize(intake.vehicle_time_s or 0.0, *run["pose"])
+    i = run["begin_index"]
+    while i < len(nav):
+        current = nav[i][0]
+        while i < len(nav) and nav[i][0] == current:
+            feed(nav[i][1])
+            i += 1
+        est = ekf.estimate(intake.vehicle_time_s)
+        errors.add(est, intake.truth, intake.last_position_fix, raw_yaw)
+    counters = {k: v for k, v in sorted(ekf.counters.items()) if v}
+    return errors, counters
+
+
+def part_accuracy(args) -> dict:
+    out = {"steps": args.steps, "simulated_s": args.steps * 0.1, "start_offset_m": START_OFFSET_M,
+           "sensor_noise": "sensors section defaults via configs/line.yaml (heading 0.5 deg, "
+                           "position 1 m, 5% outliers of 20 m, 5% dropouts, velocity 0.02 m/s)",
+           "tasks": {}}
+    for task in args.tasks:
+        print(f"accuracy: {task}, {args.steps} steps ...", file=sys.stderr, flush=True)
+        run = closed_loop_run(task, args.steps)
+        online = run["errors"].summary()
+        entry = {
+            "overrides": run["overrides"], "wall_s": round(run["wall_s"], 1),
+            "steps_per_s": round(args.steps / run["wall_s"], 1),
+            "truth_cross_track_rms_m_after_30s": r4(run["truth_cross_track_rms_m"]),
+            "ekf_counters": run["counters"], "refused_telemetry": run["refused"],
+            "velocity_gated_fraction": r4(run["velocity_gated_fraction"]),
+            "online": online, "velocity_noise_replay": {},
+        }
+        for vn in args.velocity_noise:
+            errs, counters = replay(run, [f"estimator.velocity_noise_m_s={vn}"])
+            s = errs.summary()
+            gated = counters.get("velocity_gated", 0)
+            total = gated + counters.get("velocity_accepted", 0) + counters.get("velocity_reacquired", 0)
+            entry["velocity_noise_replay"][str(vn)] = {
+                "ekf_pos_rms_m": s["position_m"]["ekf"]["rms"],
+                "ekf_pos_p95_m": s["position_m"]["ekf"]["p95"],
+                "ekf_at_fix_rms_m": s["position_m"]["ekf_at_fix"]["rms"],
+                "ekf_heading_rms_deg": s["heading_deg"]["ekf"]["rms"],
+                "nees_position_mean": s["nees_position_mean"],
+                "velocity_gated_fraction": r4(gated / total) if total else None,
+                "position_gated": counters.get("position_gated", 0),
+                "position_reacquired": counters.get("position_reacquired", 0),
+                "last_window_pos_rms_m": s["windows_5min"][-1]["ekf_pos_rms_m"],
+            }
+            print(f"  velocity_noise {vn}: {entry['velocity_noise_replay'][str(vn)]}", file=sys.stderr, flush=True)
+        out["tasks"][task] = entry
+        p = online["position_m"]
+        print(f"  online: ekf pos rms {p['ekf']['rms']} m vs raw held {p['raw_held']['rms']} m, "
+              f"at fixes {p['ekf_at_fix']['rms']} vs {p['raw_fix']['rms']}; heading "
+              f"{online['heading_deg']['ekf']['rms']} vs {online['heading_deg']['raw']['rms']} deg",
+              file=sys.stderr, flush=True)
+    return out
+
+
+# --------------------------------------------------------------------------- cost
+def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dict:
+    """Re-send each recorded step's datagrams to a Bridge and time poll + observe."""
+    config = load_config(CONFIG, run["overrides"])
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    results = {"receive_parse_us": [], "receive_parse_intake_ekf_us": [], "observe_us": [],
+               "total_us": []}
+    n_steps = len(steps_data) - 1
+    for rep in range(repeats):
+        for with_listeners in (False, True):
+            port = free_port()
+            bridge = Bridge(config, f"udpin:127.0.0.1:{port}")
+            ctl = controller(config)
+            saved = list(bridge.link.listeners)
+            if not with_listeners:
+                bridge.link.listeners.clear()
+            try:
+                for buf in steps_data[0]:  # the session start: origin, first telemetry
+                    sender.sendto(buf, ("127.0.0.1", port))
+                bridge.link.poll(0.05)
+                bridge.link.listeners[:] = saved
+                begin_episode_offline(bridge, run["pose"])
+                if not with_listeners:
+                    bridge.link.listeners.clear()
+                obs = bridge.last
+                t_poll, t_obs = [], []
+                for k in range(1, n_steps + 1):
+                    for buf in steps_data[k]:
+                        sender.sendto(buf, ("127.0.0.1", port))
+                    t0 = time.perf_counter()
+                    bridge.link.poll(0.0)
+                    t1 = time.perf_counter()
+                    if with_listeners:
+                        bridge.rudder_rad = bridge.safety.limit(ctl(obs, 0.1), 0.1)
+                        obs = bridge.observe(bridge.intake.vehicle_time_s, 0.1)
+                        t_obs.append(time.perf_counter() - t1)
+                    t_poll.append(t1 - t0)
+                if with_listeners:
+                    results["receive_parse_intake_ekf_us"].append(statistics.median(t_poll) * 1e6)
+                    results["observe_us"].append(statistics.median(t_obs) * 1e6)
+                    results["total_us"].append(statistics.median(
+                        [a + b for a, b in zip(t_poll, t_obs)]) * 1e6)
+                    results["mean_total_us_" + str(rep)] = (sum(t_poll) + sum(t_obs)) / n_steps * 1e6
+                else:
+                    results["receive_parse_us"].append(statistics.median(t_poll) * 1e6)
+            finally:
+                bridge.link.close()
+    sender.close()
+    means = [v for k, v in results.items() if k.startswith("mean_total_us_")]
+    out = {k: round(statistics.median(v), 1) for k, v in results.items() if not k.startswith("mean_")}
+    out["mean_total_us"] = round(statistics.median(means), 1)
+    out["steps_timed"] = n_steps
+    out["repeats"] = repeats
+    out["datagrams_per_step"] = round(sum(len(s) for s in steps_data[1:]) / n_steps, 2)
+    return out
+
+
+def loop_throughput(steps: int, repeats: int) -> dict:
+    """Closed loop (Bridge.step + LosPid) vs bare VehicleLink.step, alternating, same simulator."""
+    config = load_config(CONFIG, COMMON + TASKS["line"])
+    port = free_port()
+    sim = start_sim(port)
+    bridge = Bridge(config, f"udpin:127.0.0.1:{port}")
+    ctl = controller(config)
+    closed, bare = [], []
+    try:
+        bridge.connect()
+        saved = list(bridge.link.listeners)
+        # warm-up
+        obs = bridge.begin_episode(*start_pose(bridge))
+        for _ in range(300):
+            obs = bridge.step(ctl(obs, 0.1))
+        for rep in range(repeats):
+            order = ("closed", "bare") if rep % 2 == 0 else ("bare", "closed")
+            for kind in order:
+                if kind == "closed":
+                    bridge.link.listeners[:] = saved
+                    obs = bridge.begin_episode(*start_pose(bridge))
+                    ctl.reset()
+                    t0 = time.perf_counter()
+                    for _ in range(steps):
+                        obs = bridge.step(ctl(obs, 0.1))
+                    closed.append(steps / (time.perf_counter() - t0))
+                else:
+                    bridge.link.listeners.clear()
+                    link = bridge.link
+                    t0 = time.perf_counter()
+                    for _ in range(steps):
+                        link.step(0.0)
+                    bare.append(steps / (time.perf_counter() - t0))
+            print(f"  loop repeat {rep}: closed {closed[-1]:.0f} steps/s, bare {bare[-1]:.0f} steps/s",
+                  file=sys.stderr, flush=True)
+        resends = bridge.link.stats.step_resends
+    finally:
+        bridge.link.listeners[:] = saved
+        bridge.close()
+        stop_sim(sim)
+    c, b = statistics.median(closed), statistics.median(bare)
+    return {"steps_per_repeat": steps, "repeats": repeats,
+            "closed_loop_steps_per_s": round(c, 1), "bare_lockstep_steps_per_s": round(b, 1),
+            "closed_all": [round(x, 1) for x in closed], "bare_all": [round(x, 1) for x in bare],
+            "bridge_throughput_cost_fraction": r4(1 - c / b),
+            "bridge_us_per_step_from_loop": round((1 / c - 1 / b) * 1e6, 1),
+            "step_resends": resends}
+
+
+def part_cost(args) -> dict:
+    print("cost: recording a lockstep run ...", file=sys.stderr, flush=True)
+    run = closed_loop_run("line", args.cost_steps, keep_all_steps=args.cost_steps)
+    steps_data = run["recorder"].all
+    print("cost: per-step replay ...", file=sys.stderr, flush=True)
+    per_step = per_step_cost(steps_data, run, args.repeats)
+    print(f"  {per_step}", file=sys.stderr, flush=True)
+    print("cost: closed loop vs bare lockstep ...", file=sys.stderr, flush=True)
+    loop = loop_throughput(args.loop_steps, args.repeats)
+    print(f"  {loop}", file=sys.stderr, flush=True)
+    return {"per_step": per_step, "loop": loop}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--part", choices=["accuracy", "cost", "all"], default="all")
+    p.add_argument("--steps", type=int, default=36000, help="accuracy: steps per task (36000 = 1 h)")
+    p.add_argument("--tasks", type=lambda s: s.split(","), default=["line", "sinusoid"])
+    p.add_argument("--velocity-noise", type=lambda s: [float(x) for x in s.split(",")],
+                   default=[0.02, 0.05, 0.1, 0.2], help="estimator.velocity_noise_m_s values to replay")
+    p.add_argument("--cost-steps", type=int, default=2000, help="cost: steps recorded and replayed")
+    p.add_argument("--loop-steps", type=int, default=2000, help="cost: steps per loop repeat")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args()
+
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results["machine"] = machine()
+    results["date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    results["command"] = " ".join([Path(sys.executable).name, *sys.argv])
+    if args.part in ("accuracy", "all"):
+        results["accuracy"] = part_accuracy(args)
+    if args.part in ("cost", "all"):
+        results["cost"] = part_cost(args)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1) + "\n")
+    print(json.dumps({"command": "bench_bridge", "out": str(args.out),
+                      **({"accuracy": {t: {"ekf_pos_rms_m": e["online"]["position_m"]["ekf"]["rms"],
+                                           "raw_held_pos_rms_m": e["online"]["position_m"]["raw_held"]["rms"],
+                                           "reduction": e["online"]["position_rms_reduction"]}
+                                       for t, e in results["accuracy"]["tasks"].items()}}
+                         if "accuracy" in results else {}),
+                      **({"cost": {"total_us": results["cost"]["per_step"]["total_us"],
+                                   "fraction": results["cost"]["loop"]["bridge_throughput_cost_fraction"]}}
+                         if "cost" in results else {})}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,7 @@
+"""`python -m ground_station ...` is `auv-sil station ...`."""
+
+import sys
+
+from auv_sil.cli import main
+
+sys.exit(main(["station", *sys.argv[1:]]))

@@ -1,0 +1,174 @@
+"""`auv-sil learn` against `auv-sil sim` over real MAVLink, as a user runs them."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from auv_sil import feedback
+from auv_sil.mav import connect, mavlink, read_messages
+from conftest import CONFIGS, Proc, free_udp_port
+
+SHORT = ["--set", "path.length_m=30", "--set", "episode.checkpoint_every=1",
+         "--set", "agent.learning_starts=64"]
+
+
+def start_sim(tmp_path: Path, port: int, *extra: str) -> Proc:
+    return Proc(["sim", "--config", str(CONFIGS / "line.yaml"), "--lockstep", "--out",
+                 f"udpout:127.0.0.1:{port}", "--tlog", "", *extra], cwd=tmp_path)
+
+
+def learn(tmp_path: Path, port: int, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "auv_sil", "learn", "--config", str(CONFIGS / "line.yaml"),
+         "--master", f"udpin:127.0.0.1:{port}", *SHORT, *args],
+        cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+
+
+def summary_of(done: subprocess.CompletedProcess) -> dict:
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def metrics(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture
+def sim(tmp_path):
+    port = free_udp_port()
+    proc = start_sim(tmp_path, port)
+    yield port
+    proc.stop()
+
+
+def test_dqne_run_writes_config_metrics_checkpoint_and_tlog(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    out = summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "3", "--run-dir", str(run_dir)))
+    assert out["command"] == "learn" and out["episodes_done"] == 3 and out["lockstep"] is True
+    rows = metrics(run_dir)
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3]
+    assert all(r["termination"] in ("path_end", "corridor", "step_limit") for r in rows)
+    assert float(rows[-1]["mean_loss"]) > 0
+    assert (run_dir / "config.yaml").exists() and (run_dir / "checkpoint.pt").exists()
+    from auv_sil.mav import mavutil
+    log = mavutil.mavlink_connection(str(run_dir / "learner.tlog"))
+    assert log.recv_match(type="SIM_STATE") is not None
+
+
+def comparable(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in rows]
+
+
+def test_resume_continues_exactly_where_the_run_stopped(tmp_path, sim):
+    straight = tmp_path / "straight"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "4", "--seed", "7", "--run-dir", str(straight)))
+    split = tmp_path / "split"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--seed", "7", "--run-dir", str(split)))
+    out = summary_of(learn(tmp_path, sim, "--episodes", "4", "--resume", str(split)))
+    assert out["episodes_done"] == 4
+    assert comparable(metrics(split)) == comparable(metrics(straight))
+
+
+def test_a_corrupted_checkpoint_is_refused_and_the_run_directory_untouched(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir)))
+    (run_dir / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
+    done = learn(tmp_path, sim, "--episodes", "2", "--resume", str(run_dir))
+    assert done.returncode == 2
+    assert "checkpoint" in done.stderr and "Traceback" not in done.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
+
+
+class FakeStation(threading.Thread):
+    """A test's own MAVLink sender: judges every STEP status like a trainer would."""
+
+    def __init__(self, port: int, system_id: int = 255, component_id: int = 190, bad_every: int = 0):
+        super().__init__(daemon=True)
+        self.conn = connect(f"udpout:127.0.0.1:{port}", system_id, component_id)
+        self.acks: dict[int, int] = {}
+        self.sent: dict[int, float] = {}
+        self.bad_every = bad_every
+        self.stop = False
+        self.status: dict[str, float] = {}
+
+    def send(self, name: str, stamp: int, value: float) -> None:
+        self.conn.write(mavlink.MAVLink_named_value_float_message(stamp, name.encode(), value).pack(self.conn.mav))
+
+    def run(self) -> None:
+        n = 0
+        last_hb = 0.0
+        while not self.stop:
+            if time.monotonic() - last_hb > 0.5:
+                last_hb = time.monotonic()
+                self.conn.write(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(self.conn.mav))
+            msgs, _, more = read_messages(self.conn)
+            if not more:
+                time.sleep(0.0005)
+            for msg in msgs:
+                if msg.get_type() == "NAMED_VALUE_INT" and feedback.name_of(msg) == feedback.ACK:
+                    self.acks[msg.time_boot_ms] = msg.value
+                elif msg.get_type() == "NAMED_VALUE_FLOAT":
+                    name = feedback.name_of(msg)
+                    self.status[name] = msg.value
+                    if name == "LOSS":  # the last field of a step's status
+                        n += 1
+                        good = self.status["RUDDER"] * self.status["CRS_ERR"] > 0
+                        value = 0.8 if good else -0.8
+                        if self.bad_every and n % self.bad_every == 0:
+                            value = 0.3  # not an allowed reward: must be refused
+                        if n % 2:
+                            self.send(feedback.HUMAN_REWARD, msg.time_boot_ms, value)
+                            self.sent[msg.time_boot_ms] = value
+                        else:
+                            self.send(feedback.HUMAN_NONE, msg.time_boot_ms, 0.0)
+
+
+@pytest.mark.parametrize("agent", ["dqnh", "dqnhe"])
+def test_human_reward_from_a_mavlink_sender_is_logged_acked_and_credited(tmp_path, sim, agent):
+    station_port = free_udp_port()
+    station = FakeStation(station_port, bad_every=25)
+    station.start()
+    run_dir = tmp_path / "run"
+    try:
+        out = summary_of(learn(tmp_path, sim, "--agent", agent, "--episodes", "2", "--run-dir", str(run_dir),
+                               "--station", f"udpin:127.0.0.1:{station_port}",
+                               "--set", "trainer.kind=simulated"))
+        time.sleep(0.3)
+    finally:
+        station.stop = True
+    assert out["verdicts_missed"] == 0
+    log = [json.loads(line) for line in (run_dir / "human_feedback.jsonl").read_text().splitlines()]
+    assert len(log) == len(station.sent) > 50
+    refused = [r for r in log if r["result"] < 0]
+    assert refused and all(r["value"] == 0.3 and r["result"] == feedback.REFUSED_VALUE for r in refused)
+    credited = [r for r in log if r["result"] >= 0]
+    assert all(len(r["credited"]) == 1 for r in credited)
+    assert set(station.acks) == set(station.sent)  # every press answered
+    rows = metrics(run_dir)
+    assert sum(int(r["human_count"]) for r in rows) == len(credited)
+
+
+def test_human_reward_from_another_system_is_refused(tmp_path, sim):
+    station_port = free_udp_port()
+    station = FakeStation(station_port, system_id=77)
+    station.start()
+    run_dir = tmp_path / "run"
+    try:
+        learn(tmp_path, sim, "--agent", "dqnh", "--episodes", "1", "--run-dir", str(run_dir),
+              "--station", f"udpin:127.0.0.1:{station_port}", "--set", "trainer.kind=simulated",
+              "--set", "trainer.sync_timeout_s=0.01", "--set", "path.length_m=10")
+        time.sleep(0.3)
+    finally:
+        station.stop = True
+    assert station.acks and set(station.acks.values()) == {feedback.REFUSED_SENDER}
