@@ -166,6 +166,35 @@ def run_station(args: argparse.Namespace) -> dict[str, Any]:
         raise BadInput(str(err)) from None
 
 
+def _up_parser(sub: Any) -> None:
+    p = sub.add_parser("up", help="start simulator, learner and station on localhost (the main job)")
+    _common(p)
+    p.add_argument("--agent", choices=["dqne", "dqnh", "dqnhe"], default="dqnhe")
+    p.add_argument("--trainer", choices=["human", "simulated", "none"], default="simulated")
+    p.add_argument("--episodes", type=int, default=20, metavar="N")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="as fast as possible (default unless --trainer human)")
+    clock.add_argument("--speed", type=float, metavar="X", help="real time x this speed factor")
+    p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
+    p.add_argument("--gcs-port", type=int, default=14550, help="UDP port a second ground station listens on")
+    p.set_defaults(run=run_up)
+
+
+def run_up(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from auv_sil.launcher import run_up as up
+    from learner.training import run_name
+
+    if args.episodes < 1:
+        raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
+    config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
+    lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
+    run_dir = Path(args.run_dir or Path("runs") / run_name(config))
+    return up(args.config, args.overrides, args.agent, args.trainer, args.episodes, lockstep,
+              args.speed, run_dir, args.gcs_port)
+
+
 def _stop_on_signals(stop: Callable[[], None]) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -180,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     _sim_parser(sub)
     _follow_parser(sub)
     _learn_parser(sub)
+    _up_parser(sub)
     _station_parser(sub)
     return parser
 

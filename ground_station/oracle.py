@@ -125,8 +125,10 @@ class SimulatedTrainer:
             self.stats.repeats += 1
             return Verdict(cached.stamp_ms, cached.reward, cached.press, repeat=True)
         if self._last_stamp is not None and status.time_boot_ms <= self._last_stamp:
-            # older than what was answered (reordered or stale): no judgement, no state change
-            return Verdict(status.time_boot_ms, None)
+            if status.episode == self._episode:
+                # older than what was answered (reordered or stale): no judgement, no state change
+                return Verdict(status.time_boot_ms, None)
+            self._last_stamp = None  # the clock went back with a new episode: a new run
         verdict = self._answer_new(status)
         self._answers[key] = verdict
         while len(self._answers) > 64:

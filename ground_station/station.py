@@ -185,8 +185,9 @@ class Station:
 
     def _on_status(self, status: Status) -> None:
         self.count.statuses += 1
-        if self.latest is None or status.time_boot_ms >= self.latest.time_boot_ms:
-            self.latest = status
+        latest = self.latest
+        if latest is None or status.time_boot_ms >= latest.time_boot_ms or status.episode != latest.episode:
+            self.latest = status  # newer, or the clock went back with a new episode (a new run)
 
     def _on_ack(self, stamp_ms: int, result: int, now: float) -> None:
         press = next((p for p in self._active if p.state == WAITING and p.stamp_ms == stamp_ms), None)

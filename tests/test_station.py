@@ -20,7 +20,7 @@ import pytest
 
 from auv_sil import feedback
 from auv_sil.sections.trainer import TrainerConfig
-from conftest import REPO, Proc, client, free_udp_port, wait_for
+from conftest import Proc, client, free_udp_port, wait_for
 from ground_station.oracle import SimulatedTrainer
 from ground_station.status import Status, StatusAssembler
 
@@ -145,6 +145,13 @@ def test_oracle_drops_presses_at_an_episode_reset_and_repeats_answers():
     first = oracle.answer(status(2100, episode=2, step=2))
     again = oracle.answer(status(2100, episode=2, step=2))
     assert again.repeat and again.reward == first.reward and oracle.stats.repeats == 1
+
+
+def test_oracle_follows_a_restarted_run_whose_clock_starts_over():
+    oracle = SimulatedTrainer(exact())
+    assert oracle.judge(status(90_000, episode=7, step=50)) is not None
+    assert oracle.judge(status(80_000, episode=7, step=40)) is None  # stale: same episode, older
+    assert oracle.judge(status(100, episode=1, step=1)) is not None  # a new run: judged again
 
 
 def test_status_assembler_waits_for_every_field_and_drops_stragglers():
