@@ -1,0 +1,42 @@
+"""`auv-sil up`: the three processes on localhost, started, supervised and stopped by one command."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+from conftest import CONFIGS
+
+
+def up(tmp_path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIGS / "line.yaml"),
+                           "--set", "path.length_m=30", "--gcs-port", "14598", *args],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+
+
+def test_up_trains_dqnhe_with_the_simulated_trainer_over_three_processes(tmp_path):
+    run_dir = tmp_path / "run"
+    done = up(tmp_path, "--agent", "dqnhe", "--trainer", "simulated", "--episodes", "2", "--run-dir", str(run_dir))
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["command"] == "up" and summary["learner"]["episodes_done"] == 2
+    assert summary["learner"]["verdicts_missed"] == 0
+    station = summary["station"]
+    assert station["credited"] > 0 and station["lost"] == 0
+    assert summary["sim"]["counters"]["reset"] == 2
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sum(int(r["human_count"]) for r in rows) == station["credited"]
+    for name in ("sim", "learner", "station"):
+        assert (run_dir / "logs" / f"{name}.log").exists()
+    assert "udpin:127.0.0.1:14598" in done.stderr  # the second-GCS endpoint is announced
+
+
+def test_up_names_the_process_that_failed(tmp_path):
+    # a learner with the wrong system id is refused arming by the vehicle and exits with 1
+    done = up(tmp_path, "--agent", "dqne", "--trainer", "none", "--episodes", "1",
+              "--run-dir", str(tmp_path / "run"), "--set", "link.system_id=42")
+    assert done.returncode == 1
+    assert "learner" in done.stderr and "arm refused" in done.stderr
