@@ -36,6 +36,21 @@ def start_pose(path: Path, cfg: EpisodeConfig, rng: np.random.Generator) -> Star
     return StartPose(north, east, heading, cfg.start_speed, offset)
 
 
+def fixed_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartPose]:
+    """Evaluation starts: the same every time, alternating sides, offsets spread over [min, max]."""
+    poses = []
+    start = path.paper_point(*path.start)
+    course = start.tangent_course
+    for i in range(count):
+        fraction = 0.5 if count <= 2 else (i // 2) / max(1, (count - 1) // 2)
+        offset = cfg.start_offset_min_m + fraction * (cfg.start_offset_max_m - cfg.start_offset_min_m)
+        offset = offset if i % 2 == 0 else -offset
+        poses.append(StartPose(start.north - offset * math.sin(course), start.east + offset * math.cos(course),
+                               wrap_angle(course + math.radians(cfg.start_heading_error_deg)),
+                               cfg.start_speed, offset))
+    return poses
+
+
 def termination(d: float, finished: bool, steps: int, cfg: EpisodeConfig, breach: str | None) -> str | None:
     """Why the episode ends now (the paper's ifend), or None. 'step_limit' is a truncation."""
     if breach is not None:

@@ -56,6 +56,7 @@ from auv_sil.config import load_config  # noqa: E402
 from auv_sil.mav import mavlink  # noqa: E402
 from autopilot_bridge.bridge import Bridge  # noqa: E402
 from autopilot_bridge.controllers import LosPid  # noqa: E402
+from autopilot_bridge.episodes import start_pose as follow_start_pose, termination  # noqa: E402
 from autopilot_bridge.estimator import NavigationEKF, wrap_angle  # noqa: E402
 from autopilot_bridge.intake import TelemetryIntake  # noqa: E402
 
@@ -66,6 +67,12 @@ TASKS = {
     "line": ["path.task=line", "path.length_m=6000"],
     "sinusoid": ["path.task=sinusoid", "path.length_m=6000", "path.amplitude_m=10",
                  "path.wavelength_m=120"],
+    # the default (paper-sized) sinusoid: tighter than the vehicle turns, so it turns all the time
+    "sinusoid_60": ["path.task=sinusoid", "path.length_m=6000", "path.amplitude_m=10",
+                    "path.wavelength_m=60"],
+    # `auv-sil follow` episodes (150 m paths, start 5-15 m off, the default sinusoid); --episodes
+    "line_follow": ["path.task=line"],
+    "sinusoid_follow": ["path.task=sinusoid"],
 }
 COMMON = ["safety.geofence_radius_m=100000", "safety.geofence_cross_track_m=1000"]
 START_OFFSET_M = 10.0
@@ -223,8 +230,10 @@ class Errors:
         return out
 
 
-def closed_loop_run(task: str, steps: int, keep_all_steps: int = 0) -> dict:
-    """One long lockstep episode; returns online errors, gating counters and the recording."""
+def closed_loop_run(task: str, steps: int, keep_all_steps: int = 0, episodes: int = 0) -> dict:
+    """Lockstep Bridge + LosPid: one long episode of `steps` steps (the EKF is never
+    re-initialised), or with `episodes` > 0 that many `auv-sil follow` episodes (its start poses
+    and termination). Returns online errors, gating counters and the recording for the replay."""
     overrides = COMMON + TASKS[task]
     config = load_config(CONFIG, overrides)
     port = free_port()
@@ -234,18 +243,39 @@ def closed_loop_run(task: str, steps: int, keep_all_steps: int = 0) -> dict:
     bridge.link.listeners.insert(0, rec)
     ctl = controller(config)
     errors = Errors()
+    begins: dict[int, tuple] = {}  # nav index just after a begin_episode -> its pose
+    evaluated: set[int] = set()  # recorder step ids after which the errors were taken
+    xte: list[float] = []
+    total_steps = 0
     try:
         bridge.connect()
-        pose = start_pose(bridge)
-        obs = bridge.begin_episode(*pose)
-        begin_index = len(rec.nav)
+        rng = np.random.default_rng(config.episode.seed)
         started = time.perf_counter()
-        xte = []
-        for _ in range(steps):
-            rec.step += 1
-            obs = bridge.step(ctl(obs, config.link.control_period_s))
-            errors.add(obs.estimate, obs.truth, bridge.intake.last_position_fix, rec.attitude_yaw)
-            xte.append(obs.truth_cross_track)
+        for episode in range(max(episodes, 1)):
+            if episodes:
+                p = follow_start_pose(bridge.path, config.episode, rng)
+                pose = (p.north, p.east, p.heading, p.speed)
+            else:
+                pose = start_pose(bridge)
+            rec.step += 1  # the reset's telemetry is a group of its own
+            obs = bridge.begin_episode(*pose)
+            begins[len(rec.nav)] = pose
+            ctl.reset()
+            n = 0
+            while True:
+                rec.step += 1
+                obs = bridge.step(ctl(obs, config.link.control_period_s))
+                n += 1
+                evaluated.add(rec.step)
+                errors.add(obs.estimate, obs.truth, bridge.intake.last_position_fix, rec.attitude_yaw)
+                if n > 300 or not episodes:
+                    xte.append(obs.truth_cross_track)
+                if episodes:
+                    if termination(obs.d, obs.finished, n, config.episode, obs.breach):
+                        break
+                elif n >= steps:
+                    break
+            total_steps += n
         wall = time.perf_counter() - started
         counters = {k: v for k, v in sorted(bridge.ekf.counters.items()) if v}
         refused = dict(bridge.intake.refused)
@@ -255,19 +285,21 @@ def closed_loop_run(task: str, steps: int, keep_all_steps: int = 0) -> dict:
     gated = counters.get("velocity_gated", 0)
     velocity_total = gated + counters.get("velocity_accepted", 0) + counters.get("velocity_reacquired", 0)
     return {
-        "overrides": overrides, "pose": pose, "begin_index": begin_index, "recorder": rec,
+        "overrides": overrides, "begins": begins, "evaluated": evaluated, "recorder": rec,
         "errors": errors, "wall_s": wall, "counters": counters, "refused": refused,
+        "steps": total_steps, "episodes": episodes,
         "velocity_gated_fraction": gated / velocity_total if velocity_total else math.nan,
-        "truth_cross_track_rms_m": rms(xte[300:]),  # after the 30 s start transient
+        "truth_cross_track_rms_m": rms(xte[300:] if not episodes else xte),  # after 30 s
     }
 
 
 def replay(run: dict, estimator_overrides: list[str]) -> tuple[Errors, dict]:
-    """The recorded nav telemetry into a fresh intake + EKF built from the same config + overrides."""
-    config = load_config(CONFIG, run["overrides"] + estimator_overrides)
-    ekf = NavigationEKF(config.estimator)
+    """The recorded nav telemetry into a fresh intake + EKF built from the same config + overrides,
+    re-initialised where the bridge began its episodes."""
     from auv_sil.geodesy import GeodeticOrigin
 
+    config = load_config(CONFIG, run["overrides"] + estimator_overrides)
+    ekf = NavigationEKF(config.estimator)
     link = config.link
     origin = GeodeticOrigin(link.origin_lat_deg, link.origin_lon_deg, link.origin_alt_m)
     intake = TelemetryIntake(ekf, origin, link.position_source, link.max_time_skew_s)
@@ -276,7 +308,6 @@ def replay(run: dict, estimator_overrides: list[str]) -> tuple[Errors, dict]:
     errors = Errors()
     raw_yaw = None
     nav = run["recorder"].nav
-    current = 0
 
     def feed(buf: bytes) -> None:
         nonlocal raw_yaw, origin
@@ -288,19 +319,18 @@ def replay(run: dict, estimator_overrides: list[str]) -> tuple[Errors, dict]:
                 raw_yaw = msg.yaw
             intake.feed(msg)
 
-    for step, buf in nav[:run["begin_index"]]:
-        feed(buf)
-    if hasattr(intake, "start_epoch"):
-        intake.start_epoch()
-    ekf.initialize(intake.vehicle_time_s or 0.0, *run["pose"])
-    i = run["begin_index"]
+    i = 0
     while i < len(nav):
-        current = nav[i][0]
-        while i < len(nav) and nav[i][0] == current:
+        group = nav[i][0]
+        while i < len(nav) and nav[i][0] == group:
             feed(nav[i][1])
             i += 1
-        est = ekf.estimate(intake.vehicle_time_s)
-        errors.add(est, intake.truth, intake.last_position_fix, raw_yaw)
+        if i in run["begins"]:  # what Bridge.begin_episode does after the SIM_RESET
+            if hasattr(intake, "start_epoch"):
+                intake.start_epoch()
+            ekf.initialize(intake.vehicle_time_s or 0.0, *run["begins"][i])
+        if group in run["evaluated"]:
+            errors.add(ekf.estimate(intake.vehicle_time_s), intake.truth, intake.last_position_fix, raw_yaw)
     counters = {k: v for k, v in sorted(ekf.counters.items()) if v}
     return errors, counters
 
@@ -311,12 +341,14 @@ def part_accuracy(args) -> dict:
                            "position 1 m, 5% outliers of 20 m, 5% dropouts, velocity 0.02 m/s)",
            "tasks": {}}
     for task in args.tasks:
-        print(f"accuracy: {task}, {args.steps} steps ...", file=sys.stderr, flush=True)
-        run = closed_loop_run(task, args.steps)
+        episodes = args.episodes if task.endswith("_follow") else 0
+        print(f"accuracy: {task}, {f'{episodes} episodes' if episodes else f'{args.steps} steps'} ...",
+              file=sys.stderr, flush=True)
+        run = closed_loop_run(task, args.steps, episodes=episodes)
         online = run["errors"].summary()
         entry = {
-            "overrides": run["overrides"], "wall_s": round(run["wall_s"], 1),
-            "steps_per_s": round(args.steps / run["wall_s"], 1),
+            "overrides": run["overrides"], "steps": run["steps"], "episodes": episodes or 1,
+            "wall_s": round(run["wall_s"], 1), "steps_per_s": round(run["steps"] / run["wall_s"], 1),
             "truth_cross_track_rms_m_after_30s": r4(run["truth_cross_track_rms_m"]),
             "ekf_counters": run["counters"], "refused_telemetry": run["refused"],
             "velocity_gated_fraction": r4(run["velocity_gated_fraction"]),
@@ -355,6 +387,7 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     results = {"receive_parse_us": [], "receive_parse_intake_ekf_us": [], "observe_us": [],
                "total_us": []}
+    pre, steps_data = steps_data[0] + steps_data[1], steps_data[1:]  # connect + reset telemetry
     n_steps = len(steps_data) - 1
     for rep in range(repeats):
         for with_listeners in (False, True):
@@ -365,11 +398,11 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
             if not with_listeners:
                 bridge.link.listeners.clear()
             try:
-                for buf in steps_data[0]:  # the session start: origin, first telemetry
+                for buf in pre:  # the session start: origin, first telemetry, the reset
                     sender.sendto(buf, ("127.0.0.1", port))
                 bridge.link.poll(0.05)
                 bridge.link.listeners[:] = saved
-                begin_episode_offline(bridge, run["pose"])
+                begin_episode_offline(bridge, next(iter(run["begins"].values())))
                 if not with_listeners:
                     bridge.link.listeners.clear()
                 obs = bridge.last
@@ -456,7 +489,7 @@ def loop_throughput(steps: int, repeats: int) -> dict:
 
 def part_cost(args) -> dict:
     print("cost: recording a lockstep run ...", file=sys.stderr, flush=True)
-    run = closed_loop_run("line", args.cost_steps, keep_all_steps=args.cost_steps)
+    run = closed_loop_run("line", args.cost_steps, keep_all_steps=args.cost_steps + 1)
     steps_data = run["recorder"].all
     print("cost: per-step replay ...", file=sys.stderr, flush=True)
     per_step = per_step_cost(steps_data, run, args.repeats)
@@ -471,7 +504,9 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--part", choices=["accuracy", "cost", "all"], default="all")
     p.add_argument("--steps", type=int, default=36000, help="accuracy: steps per task (36000 = 1 h)")
-    p.add_argument("--tasks", type=lambda s: s.split(","), default=["line", "sinusoid"])
+    p.add_argument("--tasks", type=lambda s: s.split(","), default=["line", "sinusoid"],
+                   help=f"accuracy: comma-separated, of {', '.join(TASKS)}")
+    p.add_argument("--episodes", type=int, default=10, help="accuracy: episodes of the *_follow tasks")
     p.add_argument("--velocity-noise", type=lambda s: [float(x) for x in s.split(",")],
                    default=[0.02, 0.05, 0.1, 0.2], help="estimator.velocity_noise_m_s values to replay")
     p.add_argument("--cost-steps", type=int, default=2000, help="cost: steps recorded and replayed")
@@ -485,7 +520,11 @@ def main() -> int:
     results["date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     results["command"] = " ".join([Path(sys.executable).name, *sys.argv])
     if args.part in ("accuracy", "all"):
-        results["accuracy"] = part_accuracy(args)
+        accuracy = part_accuracy(args)
+        old = results.get("accuracy", {}).get("tasks", {})
+        old = {t: {**e, "steps": e.get("steps", results["accuracy"].get("steps"))} for t, e in old.items()}
+        accuracy["tasks"] = {**old, **accuracy["tasks"]}  # a run of some tasks keeps the others
+        results["accuracy"] = accuracy
     if args.part in ("cost", "all"):
         results["cost"] = part_cost(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,7 @@ import torch
 from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
 from autopilot_bridge.bridge import Bridge
-from autopilot_bridge.episodes import start_pose, termination
+from autopilot_bridge.episodes import fixed_start_poses, start_pose, termination
 from autopilot_bridge.features import state_dim
 from learner.credit import HumanCredit, apply_human_reward
 from learner.dqn import DQNAgent
@@ -43,6 +43,8 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
            "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s"]
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
+EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at every evaluation
+EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations"]
 
 
 class CheckpointError(Exception):
@@ -153,6 +155,9 @@ class Learner:
                 log.info("episode %d/%d: %d steps (%s), mean|d| %.2f m, eps %.2f, %.0f steps/s",
                          row["episode"], episodes, row["steps"], row["termination"],
                          row["mean_abs_d_m"], row["epsilon"], row["steps_per_s"])
+                every = self.config.episode.eval_every
+                if every and self.episode % every == 0:
+                    self.evaluate_now()
                 if self.episode % self.config.episode.checkpoint_every == 0:
                     self.checkpoint()
             self.checkpoint()
@@ -170,6 +175,25 @@ class Learner:
             "wall_time_s": round(time.monotonic() - started, 2),
         }
 
+    def evaluate_now(self) -> dict[str, Any]:
+        """Greedy evaluation from the fixed starts; a row of eval.csv."""
+        poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
+        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode)
+                   for i, pose in enumerate(poses, start=1)]
+        row = {"episode": self.episode,
+               "eval_mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
+               "eval_rms_cross_track_m": round(float(np.mean([r["rms_cross_track_m"] or 0.0 for r in results])), 4),
+               "eval_terminations": " ".join(r["termination"] for r in results)}
+        path = self.run_dir / "eval.csv"
+        new_file = not path.exists()
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, EVALS)
+            if new_file:
+                writer.writeheader()
+            writer.writerow(row)
+        log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
+        return row
+
     def run_episode(self, episode: int) -> dict[str, Any] | None:
         cfg = self.config
         pose = start_pose(self.bridge.path, cfg.episode, self.start_rng)
@@ -178,6 +202,7 @@ class Learner:
         self.credit.clear()  # the clock jumps on reset: no credit across episodes
         epsilon = self.agent.epsilon_for_episode(episode - 1)
         stats, steps, reason, t0 = EpisodeStats(), 0, None, time.monotonic()
+        track = [] if episode in cfg.episode.record_trajectories else None
         while reason is None:
             if self.stop_requested:
                 return None
@@ -198,9 +223,13 @@ class Learner:
             stats.env_return += next_obs.reward
             if next_obs.truth_cross_track is not None:
                 stats.truth_xte_sq.append(next_obs.truth_cross_track ** 2)
+            if track is not None:
+                track.append(_track_row(next_obs, rudder))
             obs = next_obs
         if reason == "geofence":
             self.bridge.stop_control(obs.breach or "geofence")
+        if track is not None:
+            _write_track(self.run_dir / "trajectories" / f"episode_{episode:04d}.csv", track)
         wall = time.monotonic() - t0
         return {
             "episode": episode, "steps": steps, "termination": reason,
@@ -262,32 +291,56 @@ class Learner:
         self.bridge.close()
 
 
+TRACK = ["time_s", "north", "east", "est_north", "est_east", "d", "rudder_rad"]
+
+
+def _track_row(obs: Any, rudder: float) -> list[float]:
+    truth = obs.truth
+    tn, te = (truth.north, truth.east) if truth else (math.nan, math.nan)
+    return [round(obs.time_s, 3), round(tn, 3), round(te, 3), round(obs.estimate.north, 3),
+            round(obs.estimate.east, 3), round(obs.d, 3), round(rudder, 4)]
+
+
+def _write_track(path: Path, rows: list[list[float]]) -> None:
+    path.parent.mkdir(exist_ok=True)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(TRACK)
+        writer.writerows(rows)
+
+
+def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any) -> dict[str, Any]:
+    """One episode with the greedy policy and no learning; the evaluation metrics."""
+    obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
+    abs_d, xte_sq, steps, reason = [], [], 0, None
+    while reason is None:
+        obs = bridge.step(agent.rudder_angle_rad(agent.greedy_action(obs.state)))
+        steps += 1
+        abs_d.append(abs(obs.d))
+        if obs.truth_cross_track is not None:
+            xte_sq.append(obs.truth_cross_track ** 2)
+        reason = termination(obs.d, obs.finished, steps, episode_cfg, obs.breach)
+    if reason == "geofence":
+        bridge.stop_control(obs.breach or "geofence")
+    return {"steps": steps, "termination": reason, "start_offset_m": round(pose.offset_m, 3),
+            "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
+            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None}
+
+
 def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
-    """Greedy episodes of a saved agent on fixed start seeds; no learning."""
+    """Greedy episodes of a saved agent from the fixed evaluation starts; no learning."""
     payload = load_checkpoint(checkpoint_path)
     if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
         raise CheckpointError(f"{checkpoint_path}: not an auv-sil learner checkpoint")
     agent = DQNAgent(config.agent, payload["state_dim"])
     agent.load_state_dict(payload["agent"])
     bridge = Bridge(config, master)
-    rng = np.random.default_rng(10_000 + config.episode.seed)
     results = []
     try:
         bridge.connect()
-        for episode in range(1, episodes + 1):
-            pose = start_pose(bridge.path, config.episode, rng)
-            obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, 900_000 + episode)
-            abs_d, xte_sq, steps, reason = [], [], 0, None
-            while reason is None:
-                obs = bridge.step(agent.rudder_angle_rad(agent.greedy_action(obs.state)))
-                steps += 1
-                abs_d.append(abs(obs.d))
-                if obs.truth_cross_track is not None:
-                    xte_sq.append(obs.truth_cross_track ** 2)
-                reason = termination(obs.d, obs.finished, steps, config.episode, obs.breach)
-            results.append({"episode": episode, "steps": steps, "termination": reason,
-                            "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
-                            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None})
+        poses = fixed_start_poses(bridge.path, config.episode, episodes)
+        for i, pose in enumerate(poses, start=1):
+            results.append({"episode": i, **greedy_episode(bridge, agent, pose, EVAL_NOISE_SEED + i, config.episode)})
     finally:
         bridge.close()
     return {"command": "learn --eval", "checkpoint": str(checkpoint_path), "episodes": results,

@@ -26,6 +26,12 @@ class EpisodeConfig:
     """sim: SIM_RESET command; los: return to the start by LOS guidance (real vehicles)."""
     seed: int = 0
     """Seed of the start conditions (and of each episode's simulator noise)."""
+    eval_every: int = 0
+    """learn: every this many episodes, greedy evaluation episodes from fixed starts (0: off)."""
+    eval_starts: int = 2
+    """Number of fixed start poses per evaluation (alternating sides)."""
+    record_trajectories: tuple[int, ...] = (1, 5, 10, 15, 20, 25, 50, 60, 100)
+    """learn: training episodes whose track is written to trajectories/episode_NNNN.csv."""
     checkpoint_every: int = 5
     """learn: write a checkpoint every this many episodes."""
 
@@ -36,6 +42,9 @@ class EpisodeConfig:
         require(-180 <= self.start_heading_error_deg <= 180, "start_heading_error_deg", "must be in [-180, 180]")
         require(0 < self.start_speed <= 3, "start_speed", "must be in (0, 3] m/s")
         require(self.max_steps >= 1, "max_steps", "must be >= 1")
+        require(self.eval_every >= 0, "eval_every", "must be >= 0")
+        require(self.eval_starts >= 1, "eval_starts", "must be >= 1")
+        require(all(e >= 1 for e in self.record_trajectories), "record_trajectories", "episodes start at 1")
         require(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1")
         require(self.corridor_m > 0, "corridor_m", "must be > 0")
         require(self.reset in ("sim", "los"), "reset", "must be 'sim' or 'los'")
