@@ -5,6 +5,22 @@ heartbeat (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz, requests stream rates, sends co
 acknowledgement and retry, detects link loss and recovery, and drives the simulator's lockstep
 (`step`), which is exactly-once under loss, duplication and reordering: each SIM_STEP frame names
 the step it asks for and is resent until its COMMAND_ACK names that step.
+
+Exactly-once stepping is not enough for a run to be reproducible over a faulty link: the step's
+telemetry must arrive complete, once, and in the order it was sent, or the estimator sees another
+history. `step` therefore holds the vehicle's frames while it waits and accounts for them by their
+MAVLink sequence numbers. The simulator packs a step's telemetry as a contiguous run of sequence
+numbers immediately before that step's first COMMAND_ACK, and a repeated SIM_STEP for the same
+step re-sends those frames byte for byte (same sequence numbers) followed by a new ack. So the
+link asks for repeats until every sequence number between the last frame it had before the
+request and the ack has arrived, walking down from the ack and stopping at the first HEARTBEAT or
+COMMAND_ACK (frames never sent inside a step). A missing number there may also be a frame sent
+outside the step (a lost heartbeat, a lost first ack); it is presumed to be one once
+`SETTLE_REPLAYS` repeats have come back without it (at a loss rate q the chance that it was
+telemetry after all is q ** (SETTLE_REPLAYS + 1)). Then the frames go to the listeners in
+sequence order, each once; duplicates and frames older than the last step are dropped
+(`LinkStats.duplicates`, `stale`). Resends use an adaptive timeout (smoothed round-trip time,
+Karn's rule) capped at `link.step_timeout_s`.
 """
 
 from __future__ import annotations
@@ -22,6 +38,12 @@ from auv_sil.tlog import TlogWriter
 
 log = logging.getLogger("autopilot_bridge.link")
 
+SETTLE_REPLAYS = 8  # repeats without a missing frame before it is presumed not to be telemetry
+RTO_MIN_S = 0.002  # floor of the adaptive SIM_STEP resend timeout
+SEQ_MEMORY = 512  # how many recent vehicle sequence numbers are remembered for de-duplication
+NOT_IN_A_STEP = ("HEARTBEAT", "COMMAND_ACK", "MESSAGE_INTERVAL")  # never sent inside a step
+FENCE_COMMAND = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL  # answered by an ack + MESSAGE_INTERVAL, no side effect
+
 
 class LinkError(RuntimeError):
     """The vehicle did not answer (no heartbeat, no ack) or refused."""
@@ -32,6 +54,10 @@ class LinkStats:
     received: int = 0
     bad_data: int = 0
     step_resends: int = 0
+    step_replays: int = 0  # repeats asked for because the step's telemetry had a gap
+    presumed_gaps: int = 0  # missing sequence numbers presumed to be non-telemetry frames
+    duplicates: int = 0  # vehicle frames seen twice (dropped)
+    stale: int = 0  # vehicle frames older than the last completed step (dropped)
     command_retries: int = 0
     link_losses: int = 0
     events: list[str] = field(default_factory=list)
@@ -55,10 +81,22 @@ class VehicleLink:
         self.stats = LinkStats()
         self._next_heartbeat = 0.0
         self.listeners: list[Callable[[Any], None]] = []
+        # Lockstep bookkeeping of the vehicle's MAVLink sequence numbers (unwrapped to ints).
+        self._seq_high: int | None = None  # the highest vehicle sequence number received
+        self._seq_seen: set[int] = set()
+        self._settled: int | None = None  # frames up to here belong to completed steps
+        self._held: dict[int, Any] | None = None  # frames held while a step completes
+        self._stepped = False
+        self._numbered: bool | None = None  # does the vehicle number its frames? (decided on the fly)
+        self._seq_probe: list[int] = []
+        self._fenced = False  # frame each SIM_STEP with fences (after the first gap was seen)
+        self._srtt: float | None = None
+        self._rttvar = 0.0
 
     # ----------------------------------------------------------------- I/O
     def send(self, msg: Any) -> None:
         frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pack() does not count; MAVLink.send() would
         self.conn.write(frame)
         self.tlog.write(frame)
 
@@ -112,8 +150,53 @@ class VehicleLink:
                 if not self.link_up:
                     self.link_up = True
                     self._event(f"link up: vehicle {self.target_system} type {msg.type}")
+        if not self._track_vehicle_frame(msg):
+            return
         for listener in self.listeners:
             listener(msg)
+
+    def _track_vehicle_frame(self, msg: Any) -> bool:
+        """Sequence bookkeeping of the vehicle's frames; False: do not pass this one on (yet).
+
+        Once lockstep stepping started (and the vehicle numbers its frames), duplicates and frames
+        of completed steps are dropped, and a step's frames are held until it completes."""
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target_system, self.target_component):
+            return True
+        raw = msg.get_seq()
+        if self._numbered is None:
+            self._seq_probe.append(raw)
+            if len(set(self._seq_probe)) > 1:
+                self._numbered = True
+            elif len(self._seq_probe) >= 16:
+                self._numbered = False
+                log.warning("vehicle %d sends every frame with MAVLink sequence number %d: lockstep "
+                            "telemetry cannot be checked for completeness", self.target_system, raw)
+        seq = self._unwrap(raw)
+        if not (self._stepped and self._numbered):
+            return True
+        if seq in self._seq_seen:
+            self.stats.duplicates += 1
+            return False
+        if self._settled is not None and seq <= self._settled:
+            self.stats.stale += 1
+            return False
+        self._seq_seen.add(seq)
+        if len(self._seq_seen) > 2 * SEQ_MEMORY:
+            floor = self._seq_high - SEQ_MEMORY
+            self._seq_seen = {s for s in self._seq_seen if s > floor}
+        if self._held is not None:
+            self._held[seq] = msg
+            return False
+        return True
+
+    def _unwrap(self, raw: int) -> int:
+        """The 8-bit sequence number as an int that keeps counting (nearest to the highest seen)."""
+        if self._seq_high is None:
+            self._seq_high = raw
+            return raw
+        seq = self._seq_high + ((raw - self._seq_high + 128) % 256) - 128
+        self._seq_high = max(self._seq_high, seq)
+        return seq
 
     def _check_link(self) -> None:
         if self.link_up and self.last_vehicle_heartbeat is not None and \
@@ -136,8 +219,8 @@ class VehicleLink:
             self.poll(0.1)
 
     # ----------------------------------------------------------------- commands
-    def command(self, command: int, params: list[float], timeout_s: float = 1.0,
-                retries: int = 3, on_message: Callable[[Any], None] | None = None) -> Any:
+    def command(self, command: int, params: list[float], timeout_s: float = 0.5,
+                retries: int = 9, on_message: Callable[[Any], None] | None = None) -> Any:
         """COMMAND_LONG with retries until its COMMAND_ACK; returns the ack."""
         params = (list(params) + [0.0] * 7)[:7]
         for attempt in range(retries + 1):
@@ -190,14 +273,98 @@ class VehicleLink:
                                             float(reset_id), 0.0], "SIM_RESET")
 
     def step(self, rudder_normalised: float) -> list[Any]:
-        """Advance the simulator exactly one step with this rudder; returns its telemetry."""
+        """Advance the simulator exactly one step with this rudder; returns its telemetry.
+
+        Returns once the step's COMMAND_ACK has come and, if the vehicle numbers its frames, its
+        telemetry is complete (see the module docstring); the listeners then get the step's
+        frames in the order the vehicle sent them."""
         target = self.frame + 1
         request = mavlink.MAVLink_command_long_message(
             self.target_system, self.target_component, MAV_CMD_SIM_STEP, 0,
             float(target), float(rudder_normalised), 0, 0, 0, 0, 0)
+        self._stepped = True
+        if not self._numbered:
+            return self._step_unchecked(target, request)
+        base = self._seq_high  # every frame of this step has a higher sequence number
+        self._settled = base  # what was sent before and is still missing is stale from now on
+        self._held = {}
+        acks: list[int] = []  # sequence numbers of the accepted acks of this step
+        sent_at = time.monotonic()
+        give_up = sent_at + self.cfg.heartbeat_timeout_s * 10
+        try:
+            self._send_step(request, fenced=self._fenced)
+            sends = 1
+            deadline = sent_at + self._rto()
+            settle_after = 0.0
+            while True:
+                now = time.monotonic()
+                new_acks = self._step_acks(target, acks)
+                if new_acks and len(acks) == new_acks and sends == 1:  # Karn: no resend, clean sample
+                    self._note_rtt(now - sent_at)
+                if acks:
+                    gaps = self._step_gaps(base, min(acks))
+                    if not gaps:
+                        break
+                    if not self._fenced:
+                        self._fenced = True
+                        log.info("lockstep: telemetry of step %d incomplete at its ack; fencing steps "
+                                 "from now on", target)
+                    if new_acks:
+                        settle_after = max(settle_after, now + 2 * (self._srtt or RTO_MIN_S))
+                    if len(acks) > SETTLE_REPLAYS and now >= settle_after:
+                        self.stats.presumed_gaps += len(gaps)
+                        log.debug("step %d: presumed not telemetry: seq %s", target, gaps)
+                        break
+                if now >= deadline or new_acks:  # no ack in time, or an ack with a gap: ask again
+                    if now > give_up:
+                        raise LinkError(f"lockstep: no complete answer to SIM_STEP {target}")
+                    if acks:  # the vehicle stepped: a repeat re-sends the step's frames
+                        self.stats.step_replays += 1
+                        self._send_step(request, fenced=False)
+                    else:
+                        self.stats.step_resends += 1
+                        self._send_step(request, fenced=self._fenced)
+                    sends += 1
+                    deadline = now + self._rto()
+                wait = deadline if not acks else min(deadline, max(settle_after, now))
+                self.poll(max(0.0, wait - now))
+        finally:
+            held, self._held = self._held, None
+            self._settled = self._seq_high
+        self.frame = target
+        received = []
+        for seq in sorted(held):
+            msg = held[seq]
+            for listener in self.listeners:
+                listener(msg)
+            if not (msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_SIM_STEP):
+                received.append(msg)
+        return received
+
+    def _send_step(self, request: Any, fenced: bool) -> None:
+        """One datagram: the SIM_STEP, or [fence, SIM_STEP, fence] so that the vehicle's answers to
+        the fences sit right below and right above the step's frames in sequence numbers."""
+        if not fenced:
+            self.send(request)
+            return
+        fence = mavlink.MAVLink_command_long_message(
+            self.target_system, self.target_component, FENCE_COMMAND, 0,
+            float(mavlink.MAVLINK_MSG_ID_ATTITUDE), 0, 0, 0, 0, 0, 0)
+        frames = []
+        for msg in (fence, request, fence):
+            frames.append(msg.pack(self.mav))
+            self.mav.seq = (self.mav.seq + 1) % 256
+        self.conn.write(b"".join(frames))
+        for frame in frames:
+            self.tlog.write(frame)
+
+    def _step_unchecked(self, target: int, request: Any) -> list[Any]:
+        """The step of a vehicle that does not number its frames: done when the ack names it."""
+        sent_at = time.monotonic()
         self.send(request)
-        deadline = time.monotonic() + self.cfg.step_timeout_s
-        give_up = time.monotonic() + self.cfg.heartbeat_timeout_s * 10
+        sends = 1
+        deadline = sent_at + self._rto()
+        give_up = sent_at + self.cfg.heartbeat_timeout_s * 10
         received: list[Any] = []
         while True:
             now = time.monotonic()
@@ -206,10 +373,13 @@ class VehicleLink:
                     raise LinkError(f"lockstep: no answer to SIM_STEP {target}")
                 self.stats.step_resends += 1
                 self.send(request)
-                deadline = now + self.cfg.step_timeout_s
+                sends += 1
+                deadline = now + self._rto()
             for msg in self.poll(deadline - now):
                 if msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_SIM_STEP:
                     if msg.result == mavlink.MAV_RESULT_ACCEPTED and msg.result_param2 == target:
+                        if sends == 1:
+                            self._note_rtt(time.monotonic() - sent_at)
                         self.frame = target
                         return received
                     if msg.result == mavlink.MAV_RESULT_DENIED and msg.result_param2 not in (target, target - 1):
@@ -217,6 +387,68 @@ class VehicleLink:
                                         f"we asked for {target} (another controller?)")
                     continue  # a stale ack of an earlier frame
                 received.append(msg)
+
+    def _step_acks(self, target: int, acks: list[int]) -> int:
+        """Add the sequence numbers of newly held accepted acks of `target`; returns how many."""
+        assert self._held is not None
+        added = 0
+        known = set(acks)
+        for seq, msg in self._held.items():
+            if seq in known or msg.get_type() != "COMMAND_ACK" or msg.command != MAV_CMD_SIM_STEP:
+                continue
+            if msg.result == mavlink.MAV_RESULT_ACCEPTED and msg.result_param2 == target:
+                acks.append(seq)
+                added += 1
+            elif msg.result == mavlink.MAV_RESULT_DENIED and msg.result_param2 not in (target, target - 1):
+                raise LinkError(f"lockstep: simulator is at step {msg.result_param2}, "
+                                f"we asked for {target} (another controller?)")
+        return added
+
+    def _step_gaps(self, base: int | None, first_ack: int) -> list[int]:
+        """Missing sequence numbers that may be this step's telemetry; [] when it is complete.
+
+        The step's frames are a contiguous run ending right below its first ack, which is at or
+        below `first_ack` (the lowest ack received). The run holds no HEARTBEAT, COMMAND_ACK or
+        MESSAGE_INTERVAL, so it starts above the highest such frame below the lowest telemetry
+        frame received; a fence's ack and MESSAGE_INTERVAL sit right above the first ack, which
+        bounds the run from above when that ack was lost. Every sequence number in between must
+        have arrived. The window is never narrower than the run, so a gap is never missed."""
+        assert self._held is not None
+        if base is None:
+            return []
+        held = self._held
+        window = [(seq, msg) for seq, msg in held.items() if base < seq]
+        telemetry = [seq for seq, msg in window if seq < first_ack and msg.get_type() not in NOT_IN_A_STEP]
+        if not telemetry:  # all lost, or a step without telemetry: only repeats can tell
+            return [first_ack - 1]
+        lo, hi = min(telemetry), max(telemetry)
+        lower = base  # exclusive
+        upper = first_ack  # exclusive
+        for seq, msg in window:
+            kind = msg.get_type()
+            if kind not in NOT_IN_A_STEP:
+                continue
+            fence_ack = kind == "COMMAND_ACK" and msg.command == FENCE_COMMAND
+            if seq < lo:
+                lower = max(lower, seq + 1 if fence_ack and msg.result == mavlink.MAV_RESULT_ACCEPTED else seq)
+            elif seq > hi and fence_ack:
+                upper = min(upper, seq - 1)  # a fence's ack follows the step's first ack
+            elif seq > hi and kind == "MESSAGE_INTERVAL":
+                upper = min(upper, seq - 2)  # ... and its MESSAGE_INTERVAL follows that ack
+        return [seq for seq in range(lower + 1, max(lower + 1, upper)) if seq not in held][:256]
+
+    def _note_rtt(self, sample: float) -> None:
+        if self._srtt is None:
+            self._srtt, self._rttvar = sample, sample / 2
+        else:
+            self._rttvar = 0.75 * self._rttvar + 0.25 * abs(self._srtt - sample)
+            self._srtt = 0.875 * self._srtt + 0.125 * sample
+
+    def _rto(self) -> float:
+        """Resend timeout of a SIM_STEP: srtt + 4 rttvar, in [RTO_MIN_S, link.step_timeout_s]."""
+        if self._srtt is None:
+            return self.cfg.step_timeout_s
+        return min(self.cfg.step_timeout_s, max(RTO_MIN_S, self._srtt + 4 * self._rttvar))
 
     def close(self) -> None:
         self.tlog.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 from typing import Any, Callable
@@ -176,7 +177,9 @@ def _up_parser(sub: Any) -> None:
     clock.add_argument("--lockstep", action="store_true", help="as fast as possible (default unless --trainer human)")
     clock.add_argument("--speed", type=float, metavar="X", help="real time x this speed factor")
     p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     p.add_argument("--gcs-port", type=int, default=14550, help="UDP port a second ground station listens on")
+    p.add_argument("--ports", metavar="L,S", help="UDP ports for the learner's vehicle and station links (default: free ones)")
     p.set_defaults(run=run_up)
 
 
@@ -191,8 +194,107 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
     lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
+    if args.resume and not args.run_dir:
+        raise BadInput("--resume needs --run-dir")
+    ports = None
+    if args.ports:
+        try:
+            learner_port, station_port = (int(p) for p in args.ports.split(","))
+        except ValueError:
+            raise BadInput(f"--ports must be two port numbers L,S, got {args.ports!r}") from None
+        ports = (learner_port, station_port)
     return up(args.config, args.overrides, args.agent, args.trainer, args.episodes, lockstep,
-              args.speed, run_dir, args.gcs_port)
+              args.speed, run_dir, args.gcs_port, resume=args.resume, ports=ports)
+
+
+def _netem_parser(sub: Any) -> None:
+    p = sub.add_parser("netem", help="fault-injecting UDP relay between two MAVLink endpoints (see auv_sil/netem.py)")
+    p.add_argument("--listen", required=True, metavar="HOST:PORT", help="where one peer sends (e.g. the sim's --out)")
+    p.add_argument("--forward", required=True, metavar="HOST:PORT", help="the other peer (e.g. the learner's udpin)")
+    for name in ("loss", "duplicate", "reorder", "corrupt"):
+        p.add_argument(f"--{name}", type=float, default=0.0, metavar="P", help=f"{name} probability per datagram")
+    p.add_argument("--delay-ms", type=float, default=0.0, metavar="D", help="delay of every datagram, ms")
+    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="J", help="delay varies by uniform(-J, J) ms")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the fault streams")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGINT)")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(run=run_netem)
+
+
+def run_netem(args: argparse.Namespace) -> dict[str, Any]:
+    from auv_sil.netem import Faults, Netem, NetemError, parse_address
+
+    try:
+        faults = Faults(args.loss, args.duplicate, args.reorder, args.corrupt, args.delay_ms, args.jitter_ms)
+        relay = Netem(parse_address(args.listen, "--listen"), parse_address(args.forward, "--forward"),
+                      faults, args.seed)
+    except (NetemError, ConnectionError) as err:
+        raise BadInput(str(err)) from None
+    _stop_on_signals(relay.stop)
+    return relay.run(args.duration)
+
+
+def _experiment_parser(sub: Any) -> None:
+    p = sub.add_parser("experiment", help="reproduce the paper's experiments (tasks x agents x seeds)")
+    p.add_argument("--quick", action="store_true", help="1 seed, 4 short episodes per task: the CI preset")
+    p.add_argument("--tasks", nargs="+", default=["line", "sinusoid"], choices=["line", "sinusoid"])
+    p.add_argument("--agents", nargs="+", default=["dqne", "dqnh", "dqnhe"], choices=["dqne", "dqnh", "dqnhe"])
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--episodes-line", type=int, default=50)
+    p.add_argument("--episodes-sinusoid", type=int, default=100)
+    p.add_argument("--eval-every", type=int, default=5, help="greedy evaluation period (episodes)")
+    p.add_argument("--ablation", choices=["feedback", "error", "delay", "current"],
+                   help="DQNHE on the line over one trainer/current parameter instead of the paper sweep")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs in parallel")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", help="Ray cluster address (--backend ray)")
+    p.add_argument("--out", default="experiments/paper", help="output directory")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(run=run_experiment)
+
+
+def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from learner.experiment import ablation_plan, paper_plan, run_experiment as run
+
+    for name in ("seeds", "episodes_line", "episodes_sinusoid", "eval_every", "workers"):
+        if getattr(args, name) < 1:
+            raise BadInput(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    out = Path(args.out)
+    if args.quick:
+        plan = paper_plan(out, args.tasks, args.agents, 1, {"line": 4, "sinusoid": 4}, eval_every=2)
+        plan.jobs = [type(j)(j.task, j.agent, j.seed, j.episodes, ("path.length_m=40",)) for j in plan.jobs]
+        plan.baseline_episodes = 1
+    elif args.ablation:
+        plan = ablation_plan(out, args.ablation, args.seeds, args.episodes_line, args.eval_every)
+    else:
+        plan = paper_plan(out, args.tasks, args.agents, args.seeds,
+                          {"line": args.episodes_line, "sinusoid": args.episodes_sinusoid}, args.eval_every)
+    return run(plan, args.workers, args.backend, args.address)
+
+
+def _replay_parser(sub: Any) -> None:
+    p = sub.add_parser("replay", help="turn a MAVLink telemetry log (.tlog) into the rerun scene (.rrd)")
+    p.add_argument("tlog", metavar="FILE.tlog", help="telemetry log: ours, MAVProxy's or QGroundControl's")
+    p.add_argument("--save", metavar="FILE.rrd", help="recording to write (default: FILE.rrd beside the tlog)")
+    p.add_argument("--path-config", metavar="F", help="config with the path to draw (default: the run's config.yaml beside the tlog)")
+    p.add_argument("--set", dest="overrides", metavar="K=V", action="append", default=[],
+                   help="override a config key, e.g. --set recording.trail_s=0")
+    p.add_argument("--system", type=int, metavar="N", help="vehicle system id (default: the one sending telemetry)")
+    p.add_argument("--viewer", action="store_true", help="also spawn a rerun viewer and stream to it")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(run=run_replay)
+
+
+def run_replay(args: argparse.Namespace) -> dict[str, Any]:
+    from auv_sil.replay import ReplayError, replay_tlog
+
+    try:
+        return replay_tlog(args.tlog, args.save, args.path_config, args.overrides, args.system,
+                           spawn=args.viewer)
+    except ReplayError as err:
+        raise BadInput(str(err)) from None
 
 
 def _stop_on_signals(stop: Callable[[], None]) -> None:
@@ -210,7 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
     _follow_parser(sub)
     _learn_parser(sub)
     _up_parser(sub)
+    _experiment_parser(sub)
     _station_parser(sub)
+    _netem_parser(sub)
+    _replay_parser(sub)
     return parser
 
 

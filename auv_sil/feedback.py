@@ -11,8 +11,9 @@ Station -> learner
 * NAMED_VALUE_INT ``LRN_PAUSE`` (1 pause, 0 resume), ``LRN_SAVE`` (1: write a checkpoint now).
 
 Learner -> station
-* NAMED_VALUE_INT ``HRWD_ACK``: time_boot_ms = the press's stamp; value = the step number the
-  reward was credited to (>= 0), or a negative refusal code (`REFUSAL_CODES`).
+* NAMED_VALUE_INT ``HRWD_ACK``: time_boot_ms = the press's stamp; value = the learner's global
+  step number (its transition id, counted over the whole run) the reward was credited to (>= 0),
+  or a negative refusal code (`REFUSAL_CODES`). The feedback log has the episode and step too.
 * NAMED_VALUE_FLOAT status, time_boot_ms = vehicle time of the step: see `STATUS_FIELDS`.
 """
 

@@ -24,10 +24,18 @@ from typing import Any
 log = logging.getLogger("auv_sil.up")
 
 
+_handed_out: set[int] = set()
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP port free now and not handed out before by this process."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in _handed_out:
+            _handed_out.add(port)
+            return port
 
 
 class ChildFailed(RuntimeError):
@@ -119,8 +127,11 @@ def last_json(text: str) -> dict[str, Any] | None:
 
 def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: str, episodes: int,
            lockstep: bool, speed: float | None, run_dir: Path, gcs_port: int = 14550,
-           recording_args: list[str] | None = None) -> dict[str, Any]:
-    learner_port, station_port = free_udp_port(), free_udp_port()
+           recording_args: list[str] | None = None, resume: bool = False,
+           ports: tuple[int, int] | None = None) -> dict[str, Any]:
+    # The children bind seconds after we pick (imports), so concurrent `up`s must be handed
+    # distinct ports by their parent (experiment does); alone, free ports are fine.
+    learner_port, station_port = ports or (free_udp_port(), free_udp_port())
     common = (["--config", config_path] if config_path else []) + [a for o in overrides for a in ("--set", o)]
     rec = recording_args or []
     stack = Stack(run_dir)
@@ -140,7 +151,8 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
         print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
               f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
         learner = stack.start("learner", [
-            "learn", *common, "--agent", agent, "--episodes", str(episodes), "--run-dir", str(run_dir),
+            "learn", *common, "--agent", agent, "--episodes", str(episodes),
+            *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
             "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
             "--set", f"trainer.kind={trainer}", *rec])
         stack.wait_healthy(learner, "link up")

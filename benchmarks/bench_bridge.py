@@ -21,9 +21,13 @@ Parts (each writes its section of benchmarks/results/bridge.json; --part all run
             parse + intake + EKF) and observe (estimate + guidance + features + reward); a pass
             with the listeners removed gives receive + parse alone. And the closed lockstep loop
             (sim + Bridge.step + LosPid) in steps/s beside the bare loop (the same simulator and
-            VehicleLink, `link.step(0.0)` with no listeners: no intake, EKF or features),
-            alternating in one run; the fraction of throughput the bridge costs is
-            1 - closed / bare. Medians over --repeats.
+            VehicleLink, `link.step(0.0)` with no listeners: no intake, EKF or features), in
+            --pairs pairs of --block-step blocks in alternating order on one simulator; the
+            fraction of throughput the bridge costs is 1 - the median of the paired
+            closed / bare ratios. CPU time per step of both processes is reported beside it
+            (it hardly moves with machine load, unlike steps/s). Per-step figures are medians
+            over --repeats replays; --pin off|on|both runs the loop unpinned and/or with both
+            processes on one core.
 
     /tmp/venv/bin/python benchmarks/bench_bridge.py --part all
     /tmp/venv/bin/python benchmarks/bench_bridge.py --part accuracy --steps 6000 --tasks line
@@ -438,52 +442,75 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
     return out
 
 
-def loop_throughput(steps: int, repeats: int) -> dict:
-    """Closed loop (Bridge.step + LosPid) vs bare VehicleLink.step, alternating, same simulator."""
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (from /proc; 10 ms ticks)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_throughput(block: int, pairs: int, pin: bool = False) -> dict:
+    """Closed loop (Bridge.step + LosPid) vs bare VehicleLink.step on the same simulator, in
+    `pairs` pairs of `block`-step blocks in alternating order. Paired ratios cancel most of the
+    drift in machine load; the CPU time of each side (this process: time.process_time; the
+    simulator: /proc) is measured too, because it hardly depends on the load.
+    pin: this process and the simulator on one core (os.sched_setaffinity) for the timing."""
     config = load_config(CONFIG, COMMON + TASKS["line"])
     port = free_port()
     sim = start_sim(port)
+    saved_affinity = os.sched_getaffinity(0)
+    if pin:
+        core = {min(saved_affinity)}
+        os.sched_setaffinity(0, core)
+        os.sched_setaffinity(sim.pid, core)
     bridge = Bridge(config, f"udpin:127.0.0.1:{port}")
     ctl = controller(config)
-    closed, bare = [], []
+    rate = {"closed": [], "bare": []}
+    cpu = {"closed": [0.0, 0.0], "bare": [0.0, 0.0]}  # [bridge process, simulator] seconds
+    saved = []
     try:
         bridge.connect()
         saved = list(bridge.link.listeners)
-        # warm-up
         obs = bridge.begin_episode(*start_pose(bridge))
-        for _ in range(300):
+        for _ in range(300):  # warm-up
             obs = bridge.step(ctl(obs, 0.1))
-        for rep in range(repeats):
-            order = ("closed", "bare") if rep % 2 == 0 else ("bare", "closed")
-            for kind in order:
+        link = bridge.link
+        for pair in range(pairs):
+            for kind in (("closed", "bare") if pair % 2 == 0 else ("bare", "closed")):
                 if kind == "closed":
-                    bridge.link.listeners[:] = saved
+                    link.listeners[:] = saved
                     obs = bridge.begin_episode(*start_pose(bridge))
                     ctl.reset()
-                    t0 = time.perf_counter()
-                    for _ in range(steps):
+                    c0, s0, t0 = time.process_time(), proc_cpu_s(sim.pid), time.perf_counter()
+                    for _ in range(block):
                         obs = bridge.step(ctl(obs, 0.1))
-                    closed.append(steps / (time.perf_counter() - t0))
                 else:
-                    bridge.link.listeners.clear()
-                    link = bridge.link
-                    t0 = time.perf_counter()
-                    for _ in range(steps):
+                    link.listeners.clear()
+                    c0, s0, t0 = time.process_time(), proc_cpu_s(sim.pid), time.perf_counter()
+                    for _ in range(block):
                         link.step(0.0)
-                    bare.append(steps / (time.perf_counter() - t0))
-            print(f"  loop repeat {rep}: closed {closed[-1]:.0f} steps/s, bare {bare[-1]:.0f} steps/s",
-                  file=sys.stderr, flush=True)
-        resends = bridge.link.stats.step_resends
+                wall = time.perf_counter() - t0
+                cpu[kind][0] += time.process_time() - c0
+                cpu[kind][1] += proc_cpu_s(sim.pid) - s0
+                rate[kind].append(block / wall)
+        resends = link.stats.step_resends
     finally:
         bridge.link.listeners[:] = saved
         bridge.close()
         stop_sim(sim)
-    c, b = statistics.median(closed), statistics.median(bare)
-    return {"steps_per_repeat": steps, "repeats": repeats,
+        os.sched_setaffinity(0, saved_affinity)
+    c, b = statistics.median(rate["closed"]), statistics.median(rate["bare"])
+    ratios = [x / y for x, y in zip(rate["closed"], rate["bare"])]
+    total = block * pairs
+    us = {k: [round(v / total * 1e6, 1) for v in cpu[k]] for k in cpu}
+    extra_us = us["closed"][0] - us["bare"][0]
+    return {"block_steps": block, "pairs": pairs, "pinned_one_core": pin,
             "closed_loop_steps_per_s": round(c, 1), "bare_lockstep_steps_per_s": round(b, 1),
-            "closed_all": [round(x, 1) for x in closed], "bare_all": [round(x, 1) for x in bare],
-            "bridge_throughput_cost_fraction": r4(1 - c / b),
-            "bridge_us_per_step_from_loop": round((1 / c - 1 / b) * 1e6, 1),
+            "closed_over_bare_median_pair_ratio": r4(statistics.median(ratios)),
+            "bridge_throughput_cost_fraction": r4(1 - statistics.median(ratios)),
+            "cpu_us_per_step": {"closed": {"bridge_process": us["closed"][0], "simulator": us["closed"][1]},
+                                "bare": {"bridge_process": us["bare"][0], "simulator": us["bare"][1]}},
+            "bridge_cpu_us_per_step_extra": round(extra_us, 1),
+            "cpu_model_cost_fraction": r4(extra_us / (1e6 / b + extra_us)),
             "step_resends": resends}
 
 
@@ -495,9 +522,13 @@ def part_cost(args) -> dict:
     per_step = per_step_cost(steps_data, run, args.repeats)
     print(f"  {per_step}", file=sys.stderr, flush=True)
     print("cost: closed loop vs bare lockstep ...", file=sys.stderr, flush=True)
-    loop = loop_throughput(args.loop_steps, args.repeats)
-    print(f"  {loop}", file=sys.stderr, flush=True)
-    return {"per_step": per_step, "loop": loop}
+    out = {"per_step": per_step}
+    for pin in ([False, True] if args.pin == "both" else [args.pin == "on"]):
+        loop = loop_throughput(args.block, args.pairs, pin)
+        print(f"  {loop}", file=sys.stderr, flush=True)
+        out["loop_pinned" if pin else "loop"] = loop
+    out["loadavg_at_end"] = list(os.getloadavg())
+    return out
 
 
 def main() -> int:
@@ -510,8 +541,11 @@ def main() -> int:
     p.add_argument("--velocity-noise", type=lambda s: [float(x) for x in s.split(",")],
                    default=[0.02, 0.05, 0.1, 0.2], help="estimator.velocity_noise_m_s values to replay")
     p.add_argument("--cost-steps", type=int, default=2000, help="cost: steps recorded and replayed")
-    p.add_argument("--loop-steps", type=int, default=2000, help="cost: steps per loop repeat")
+    p.add_argument("--block", type=int, default=250, help="cost loop: steps per timed block")
+    p.add_argument("--pairs", type=int, default=24, help="cost loop: closed/bare block pairs")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--pin", choices=["off", "on", "both"], default="both",
+                   help="cost loop: unpinned, both processes on one core, or both measurements")
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args()
 
@@ -536,7 +570,8 @@ def main() -> int:
                                        for t, e in results["accuracy"]["tasks"].items()}}
                          if "accuracy" in results else {}),
                       **({"cost": {"total_us": results["cost"]["per_step"]["total_us"],
-                                   "fraction": results["cost"]["loop"]["bridge_throughput_cost_fraction"]}}
+                                   **{k: v["bridge_throughput_cost_fraction"]
+                                      for k, v in results["cost"].items() if k.startswith("loop")}}}
                          if "cost" in results else {})}))
     return 0
 

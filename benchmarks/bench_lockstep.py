@@ -154,6 +154,13 @@ def codec(system_id: int, component_id: int):
     return mav
 
 
+def pack(msg, mav) -> bytes:
+    """Pack with the next sequence number (MAVLink.send does this; msg.pack alone does not)."""
+    frame = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return frame
+
+
 # --------------------------------------------------------------------------- row a: echo server
 class EchoServer:
     """Answers each COMMAND_LONG like a lockstep simulator would, with no physics: the step's
@@ -178,10 +185,10 @@ class EchoServer:
                 self.step = frame
             frames = []
             if frame >= 0:
-                frames = [build(kind, self.step).pack(self.mav)
+                frames = [pack(build(kind, self.step), self.mav)
                           for kind, every in self.schedule if self.step % every == 0]
-            frames.append(mavlink.MAVLink_command_ack_message(
-                msg.command, 0, 0, self.step, msg.get_srcSystem(), msg.get_srcComponent()).pack(self.mav))
+            frames.append(pack(mavlink.MAVLink_command_ack_message(
+                msg.command, 0, 0, self.step, msg.get_srcSystem(), msg.get_srcComponent()), self.mav))
             if self.batched:
                 self.sock.sendto(b"".join(frames), addr)
             else:
@@ -231,7 +238,7 @@ class BareController:
     def send_command(self, command: int, *params: float) -> None:
         p = (list(params) + [0.0] * 7)[:7]
         msg = mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
-        self.sock.sendto(msg.pack(self.mav), self.peer)
+        self.sock.sendto(pack(msg, self.mav), self.peer)
 
     def wait_ack(self, command: int, frame: int | None = None):
         while True:
@@ -310,40 +317,48 @@ OVERRIDES: list[str] = []  # --set K=V, applied to the simulator and the in-proc
 
 # What-if (benchmark only; vehicle_sim is not changed): the simulator answers each SIM_STEP with
 # one datagram holding the step's telemetry and its COMMAND_ACK, instead of one datagram each.
-BATCHED_SIM = """
-import runpy
-import vehicle_sim.endpoint as E
-
-def emit(self, msg):
+def _batched_emit(self, msg) -> None:
     if msg is None:
         return
     frame = msg.pack(self.mav)
     self.tlog.write(frame)
     if self._capturing:
         self.frame_cache.append(frame)
-    batch = getattr(self, '_batch', None)
+    batch = getattr(self, "_batch", None)
     if batch is not None:
         batch.append(frame)
         return
     for link in self.links:
         link.write(frame)
 
-step = E.VehicleEndpoint.COMMANDS[E.MAV_CMD_SIM_STEP]
 
-def batched_step(self, msg, p):
-    self._batch = []
-    try:
-        step(self, msg, p)
-    finally:
-        data, self._batch = b''.join(self._batch), None
-        if data:
-            for link in self.links:
-                link.write(data)
+def patch_batched(target) -> None:
+    """Make a VehicleEndpoint (class or instance) batch each SIM_STEP's answer in one datagram."""
+    import types
 
-E.VehicleEndpoint.emit = emit
-E.VehicleEndpoint.COMMANDS[E.MAV_CMD_SIM_STEP] = batched_step
-runpy.run_module('auv_sil', run_name='__main__')
-"""
+    step = target.COMMANDS[MAV_CMD_SIM_STEP]
+
+    def batched_step(self, msg, p) -> None:
+        self._batch = []
+        try:
+            step(self, msg, p)
+        finally:
+            data, self._batch = b"".join(self._batch), None
+            if data:
+                for link in self.links:
+                    link.write(data)
+
+    commands = {**target.COMMANDS, MAV_CMD_SIM_STEP: batched_step}
+    if isinstance(target, type):
+        target.emit = _batched_emit
+    else:
+        target.emit = types.MethodType(_batched_emit, target)
+    target.COMMANDS = commands
+
+
+BATCHED_SIM = (f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); "
+               "import runpy, bench_lockstep, vehicle_sim.endpoint as E; "
+               "bench_lockstep.patch_batched(E.VehicleEndpoint); runpy.run_module('auv_sil', run_name='__main__')")
 
 
 def start_sim(port: int, tlog: str, extra: list[str] = (), wrapper: list[str] = (),
@@ -427,10 +442,10 @@ def bench_world(steps: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def in_process_endpoint(port: int):
+def in_process_endpoint(port: int, overrides: tuple[str, ...] = ()):
     from vehicle_sim.endpoint import VehicleEndpoint
 
-    config = sim_config("sim.clock=lockstep", "sim.tlog=''")
+    config = sim_config(*overrides, "sim.clock=lockstep", "sim.tlog=''")
     return VehicleEndpoint(config, outputs=[f"udpout:127.0.0.1:{port}"])
 
 
@@ -452,48 +467,62 @@ def bench_endpoint(steps: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def bench_cpu_round_trips(steps: int, repeats: int) -> tuple[float, float]:
-    """Rows a_cpu / b_cpu: the round trips of rows a / b_bare with both ends in this one process
-    (real sockets, but no waiting and no wake-ups): what the round trip costs in CPU alone."""
-    echo = EchoServer()
-    ctl_a = BareController(peer=("127.0.0.1", echo.port))
+class CpuRoundTrip:
+    """Rows *_cpu: a round trip of row a (echo server) or b_bare (the simulator's endpoint, with
+    optional config overrides / batching) with both ends in this one process (real sockets, but
+    no waiting and no wake-ups): what the round trip costs in CPU alone."""
 
-    def step_a(i: int) -> None:
-        target = ctl_a.frame + 1
-        ctl_a.send_command(MAV_CMD_SIM_STEP, target, rudder_of(i))
-        echo.serve_one()
-        ctl_a.wait_ack(MAV_CMD_SIM_STEP, target)
-        ctl_a.frame = target
+    def __init__(self, sim: bool, overrides: tuple[str, ...] = (), batched: bool = False):
+        self.endpoint = self.echo = None
+        if sim:
+            self.ctl = BareController()
+            self.endpoint = in_process_endpoint(self.ctl.port, overrides)
+            if batched:
+                patch_batched(self.endpoint)
+            self.endpoint.heartbeat()
+            self.ctl.wait_peer()
+            self.serve = lambda: self.endpoint.poll(0.0)
+        else:
+            self.echo = EchoServer()
+            self.ctl = BareController(peer=("127.0.0.1", self.echo.port))
+            self.serve = self.echo.serve_one
+        self.ctl.frame = int(self.round_trip(MAV_CMD_SIM_STEP, -1, math.nan).result_param2)
+        self.round_trip(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
-    ctl_b = BareController()
-    endpoint = in_process_endpoint(ctl_b.port)
-    endpoint.heartbeat()
-    ctl_b.wait_peer()
+    def round_trip(self, command: int, *params: float, frame: int | None = None):
+        self.ctl.send_command(command, *params)
+        self.serve()
+        return self.ctl.wait_ack(command, frame)
 
-    def round_trip(command: int, *params: float, frame: int | None = None):
-        ctl_b.send_command(command, *params)
-        endpoint.poll(0.0)
-        return ctl_b.wait_ack(command, frame)
+    def step(self, i: int) -> None:
+        target = self.ctl.frame + 1
+        self.round_trip(MAV_CMD_SIM_STEP, target, rudder_of(i), frame=target)
+        self.ctl.frame = target
 
-    ctl_b.frame = int(round_trip(MAV_CMD_SIM_STEP, -1, math.nan).result_param2)
-    round_trip(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    def close(self) -> None:
+        self.ctl.close()
+        if self.endpoint is not None:
+            self.endpoint.close()
+        if self.echo is not None:
+            self.echo.sock.close()
 
-    def step_b(i: int) -> None:
-        target = ctl_b.frame + 1
-        round_trip(MAV_CMD_SIM_STEP, target, rudder_of(i), frame=target)
-        ctl_b.frame = target
 
-    rates_a, rates_b = [], []
+def bench_cpu_round_trips(steps: int, repeats: int, whatif: bool) -> dict[str, float]:
+    variants = {"a_cpu": CpuRoundTrip(sim=False), "b_cpu": CpuRoundTrip(sim=True)}
+    if whatif:
+        variants["w_batched_cpu"] = CpuRoundTrip(sim=True, batched=True)
+        variants["w_rk02_cpu"] = CpuRoundTrip(sim=True, overrides=("vehicle.integration_step_s=0.02",))
+        variants["w_both_cpu"] = CpuRoundTrip(sim=True, overrides=("vehicle.integration_step_s=0.02",),
+                                              batched=True)
+    rates: dict[str, list[float]] = {name: [] for name in variants}
     try:
-        for _ in range(repeats):
-            rates_a.append(time_steps(step_a, steps, 100))
-            rates_b.append(time_steps(step_b, steps, 100))
+        for _ in range(repeats):  # interleaved
+            for name, variant in variants.items():
+                rates[name].append(time_steps(variant.step, steps, 100))
     finally:
-        endpoint.close()
-        for sock in (ctl_a, ctl_b):
-            sock.close()
-        echo.sock.close()
-    return statistics.median(rates_a), statistics.median(rates_b)
+        for variant in variants.values():
+            variant.close()
+    return {name: statistics.median(values) for name, values in rates.items()}
 
 
 # --------------------------------------------------------------------------- profiling
@@ -598,43 +627,74 @@ WHATIF_ROWS = {
     "w_batched": ("   what-if: sim sends 1 datagram/step (bare ctl)", {"launcher": ("-c", BATCHED_SIM)}),
     "w_rk02": ("   what-if: integration_step_s 0.02 (bare ctl)", {"extra": RK_02}),
     "w_both": ("   what-if: both (bare controller)", {"launcher": ("-c", BATCHED_SIM), "extra": RK_02}),
+    "w_batched_cpu": ("   what-if CPU only: 1 datagram/step", {}),
+    "w_rk02_cpu": ("   what-if CPU only: integration_step_s 0.02", {}),
+    "w_both_cpu": ("   what-if CPU only: both", {}),
 }
 
 
 def measure(pinned: bool, steps: int, repeats: int, warmup: int, whatif: bool = False) -> dict:
-    rows = {}
+    """Every row once per repeat (interleaved); a row that fails is reported, not fatal."""
+    rows: dict[str, dict] = {}
     made = []
     tlog = Path(tempfile.gettempdir()) / f"bench-lockstep-{os.getpid()}.tlog"
+    factories = [("a", EchoRow), ("a_batched", lambda: EchoRow(batched=True)),
+                 ("b", lambda: SimLinkRow("b", "")), ("b_tlog", lambda: SimLinkRow("b_tlog", str(tlog))),
+                 ("b_bare", SimBareRow)]
+    if whatif:
+        factories += [(name, lambda name=name, kw=kw: SimBareRow(name=name, **kw))
+                      for name, (_, kw) in WHATIF_ROWS.items() if kw]
     try:
-        made = [EchoRow(), EchoRow(batched=True), SimLinkRow("b", ""), SimLinkRow("b_tlog", str(tlog)),
-                SimBareRow()]
-        if whatif:
-            made += [SimBareRow(name=name, **kw) for name, (_, kw) in WHATIF_ROWS.items()]
+        for name, factory in factories:
+            try:
+                made.append(factory())
+            except Exception as err:  # e.g. a VehicleLink that does not talk to this simulator
+                rows[name] = {"steps_per_s": None, "error": repr(err)}
+                print(f"row {name} failed to start: {err!r}", file=sys.stderr)
         rates: dict[str, list[float]] = {r.name: [] for r in made}
+        failed: set[str] = set()
         for _ in range(repeats):  # interleaved, so drifting load hits every row alike
             for row in made:
-                with Pinning(pinned, *row.pids):
-                    rates[row.name].append(row.run(steps, warmup))
+                if row.name in failed:
+                    continue
+                try:
+                    with Pinning(pinned, *row.pids):
+                        rates[row.name].append(row.run(steps, warmup))
+                except Exception as err:
+                    failed.add(row.name)
+                    rows[row.name] = {"steps_per_s": None, "error": repr(err)}
+                    print(f"row {row.name} failed: {err!r}", file=sys.stderr)
         for name, values in rates.items():
-            rows[name] = {"steps_per_s": statistics.median(values), "all": [round(v, 1) for v in values]}
+            if name not in failed:
+                rows[name] = {"steps_per_s": statistics.median(values), "all": [round(v, 1) for v in values]}
         for row in made:
+            if row.name in failed:
+                continue
             if isinstance(row, SimBareRow):
                 rows[row.name]["datagrams_per_step"] = round(row.datagrams_per_step, 3)
-        for echo in made[:2]:
-            echo.ctl.datagrams = 0
-            echo.run(200, 0)
-            rows[echo.name]["datagrams_per_step"] = round(echo.ctl.datagrams / 200, 3)
+            elif isinstance(row, EchoRow):
+                row.ctl.datagrams = 0
+                row.run(200, 0)
+                rows[row.name]["datagrams_per_step"] = round(row.ctl.datagrams / 200, 3)
     finally:
         for row in made:
             row.close()
         tlog.unlink(missing_ok=True)
     with Pinning(pinned):
-        a_cpu, b_cpu = bench_cpu_round_trips(steps, repeats)
-        rows["a_cpu"] = {"steps_per_s": a_cpu}
-        rows["b_cpu"] = {"steps_per_s": b_cpu}
+        for name, rate in bench_cpu_round_trips(steps, repeats, whatif).items():
+            rows[name] = {"steps_per_s": rate}
         rows["c"] = {"steps_per_s": bench_world(steps * 5, repeats)}
         rows["c_endpoint"] = {"steps_per_s": bench_endpoint(steps * 2, repeats)}
     return rows
+
+
+def ratio(rows: dict, num: str, den: str) -> float | None:
+    n, d = rows.get(num, {}).get("steps_per_s"), rows.get(den, {}).get("steps_per_s")
+    return n / d if n and d else None
+
+
+def pct(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.0%}"
 
 
 LABELS = {
@@ -661,16 +721,15 @@ def print_table(results: dict, period_s: float) -> None:
     for key, label in labels.items():
         line = f"{label:<50}"
         for m in modes:
-            v = results[m][key]["steps_per_s"]
-            line += f"{v:18.0f}{v * period_s:7.0f}"
+            v = results[m].get(key, {}).get("steps_per_s")
+            line += f"{'n/a':>18}{'':>7}" if v is None else f"{v:18.0f}{v * period_s:7.0f}"
         print(line)
     print(f"RTF = simulated s per wall s at a {period_s:g} s control period")
     for m in modes:
         r = results[m]
-        ratio = lambda k, d="a": r[k]["steps_per_s"] / r[d]["steps_per_s"]  # noqa: E731
-        print(f"[{m}] b/a = {ratio('b'):.0%} (target >= 60%); b_tlog/a = {ratio('b_tlog'):.0%}; "
-              f"b_bare/a = {ratio('b_bare'):.0%}; b_cpu/a_cpu = {ratio('b_cpu', 'a_cpu'):.0%}; "
-              f"datagrams/step: a {r['a']['datagrams_per_step']}, sim {r['b_bare']['datagrams_per_step']}")
+        print(f"[{m}] b/a = {pct(ratio(r, 'b', 'a'))} (target >= 60%); b_tlog/a = {pct(ratio(r, 'b_tlog', 'a'))}; "
+              f"b_bare/a = {pct(ratio(r, 'b_bare', 'a'))}; b_cpu/a_cpu = {pct(ratio(r, 'b_cpu', 'a_cpu'))}; "
+              f"datagrams/step: a {r['a'].get('datagrams_per_step')}, sim {r['b_bare'].get('datagrams_per_step')}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -708,14 +767,14 @@ def main(argv: list[str] | None = None) -> int:
         "rows": {**LABELS, **({k: v[0].strip() for k, v in WHATIF_ROWS.items()} if args.whatif else {})},
     }
     for m, rows in results.items():
-        a = rows["a"]["steps_per_s"]
+        b = rows.get("b", {}).get("steps_per_s")
         report["results"][m] = {
             **rows,
-            "ratio_b_over_a": rows["b"]["steps_per_s"] / a,
-            "ratio_b_tlog_over_a": rows["b_tlog"]["steps_per_s"] / a,
-            "ratio_b_bare_over_a": rows["b_bare"]["steps_per_s"] / a,
-            "ratio_b_cpu_over_a_cpu": rows["b_cpu"]["steps_per_s"] / rows["a_cpu"]["steps_per_s"],
-            "real_time_factor_b": rows["b"]["steps_per_s"] * period_s,
+            "ratio_b_over_a": ratio(rows, "b", "a"),
+            "ratio_b_tlog_over_a": ratio(rows, "b_tlog", "a"),
+            "ratio_b_bare_over_a": ratio(rows, "b_bare", "a"),
+            "ratio_b_cpu_over_a_cpu": ratio(rows, "b_cpu", "a_cpu"),
+            "real_time_factor_b": b * period_s if b else None,
         }
     if args.profile:
         with Pinning(args.pin != "off"):

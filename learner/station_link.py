@@ -87,6 +87,8 @@ class StationLink:
             if key in self.seen:  # a retry: same answer, credited once
                 self.ack(msg.time_boot_ms, self.seen[key])
                 return
+            if any((p.stamp_ms, p.value) == key for p in self.pending):
+                return  # a retry of a press still waiting for its step: credit it once
             if not (math.isfinite(msg.value) and any(abs(msg.value - v) < 1e-3 for v in feedback.ALLOWED_REWARDS)):
                 self.resolve(HumanReward(msg.time_boot_ms, round(msg.value, 4), sender), feedback.REFUSED_VALUE, [])
                 return

@@ -280,6 +280,9 @@ class Learner:
         while self.station is not None and self.station.paused and not self.stop_requested:
             self.station.poll(0.1)
             self.bridge.link.poll(0.0)
+            for reward in self.station.pending:  # nothing is being learned: say so at once
+                self.station.resolve(reward, feedback.REFUSED_NO_STEP, [])
+            self.station.pending = []
 
     def request_stop(self) -> None:
         self.stop_requested = True

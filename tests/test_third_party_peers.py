@@ -189,20 +189,25 @@ def mavproxy_executable() -> str:
     pytest.skip("mavproxy.py not installed")
 
 
-def yaw_after(conn, seconds: float, rc_pwm: int | None = None) -> float:
-    """The last SIM_STATE yaw within `seconds` (sending RC override at 10 Hz if rc_pwm)."""
+def drive(conn, seconds: float, rc_pwm: int | None = None) -> tuple[float, int]:
+    """(last SIM_STATE yaw, highest rudder servo PWM) within `seconds`, sending RC override at
+    10 Hz on channel 1 if rc_pwm."""
     deadline = time.monotonic() + seconds
     next_rc = 0.0
-    last = None
+    last, servo = None, 0
     while time.monotonic() < deadline:
         if rc_pwm is not None and time.monotonic() >= next_rc:
             conn.mav.rc_channels_override_send(1, 1, rc_pwm, *([PWM_IGNORE] * 7))
             next_rc = time.monotonic() + 0.1
-        msg = conn.recv_match(type="SIM_STATE", blocking=True, timeout=0.05)
-        if msg is not None:
+        msg = conn.recv_match(type=["SIM_STATE", "SERVO_OUTPUT_RAW"], blocking=True, timeout=0.05)
+        if msg is None:
+            continue
+        if msg.get_type() == "SIM_STATE":
             last = msg.yaw
+        else:
+            servo = max(servo, msg.servo1_raw)
     assert last is not None, "no SIM_STATE"
-    return last
+    return last, servo
 
 
 def test_mavproxy_relays_between_the_simulator_and_a_controller_that_steers_through_it(tmp_path):
@@ -223,12 +228,12 @@ def test_mavproxy_relays_between_the_simulator_and_a_controller_that_steers_thro
         ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
         assert (ack.target_system, ack.target_component) == (255, 191)  # routed back to us
-        yaw0 = yaw_after(conn, 0.3)
-        wait_for(conn, "SERVO_OUTPUT_RAW", 5, lambda m: m.servo1_raw < 1550)
-        yaw1 = yaw_after(conn, 1.0, rc_pwm=1900)  # full starboard rudder for ~5 s of sim time
+        yaw0, servo0 = drive(conn, 0.3)
+        assert servo0 < 1550  # armed, no setpoint yet: rudder neutral
+        yaw1, servo1 = drive(conn, 1.0, rc_pwm=1900)  # full starboard rudder for ~5 s of sim time
+        assert servo1 > 1850, servo1
         turned = math.degrees(math.remainder(yaw1 - yaw0, math.tau))
         assert turned > 10, (yaw0, yaw1)
-        wait_for(conn, "SERVO_OUTPUT_RAW", 5, lambda m: m.servo1_raw > 1850)
     finally:
         code = sim.stop() if sim is not None else None
         conn.close()

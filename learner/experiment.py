@@ -1,0 +1,359 @@
+"""`auv-sil experiment`: the paper's experiments — tasks x agents x seeds — through the real
+three-process stack in lockstep, in parallel, resumable, with statistics and figures.
+
+Each job is one `auv-sil up` (simulator + learner + simulated trainer, or no trainer for DQNE) in
+its own run directory `<out>/runs/<task>__<agent>__seed<N>`; a finished job has `done.json` and is
+not redone; an interrupted one resumes from its checkpoint. The LOS+PID baseline runs once per
+task (`auv-sil follow`).
+
+Episodes to converge (one definition, used everywhere): the learner runs a greedy evaluation from
+fixed start poses every `eval_every` episodes (eval.csv). With E_k the evaluation's mean |d| after
+episode k and F the mean of the last two evaluations, the run has converged at the first k such
+that E_j <= max(1.2 F, F + 1 m) for every evaluation j >= k. A run whose final level F is above
+CONVERGED_MAX_ERROR_M (5 m: far worse than the LOS+PID baseline's ~1.3 m) has not converged.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("learner.experiment")
+
+REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+PAPER_EPISODES = {"line": 50, "sinusoid": 100}
+TRAJECTORY_EPISODES = {"line": (1, 5, 10, 15, 50), "sinusoid": (1, 10, 20, 25, 60, 100)}
+AGENTS = ("dqne", "dqnh", "dqnhe")
+
+
+@dataclass(frozen=True)
+class Job:
+    task: str
+    agent: str
+    seed: int
+    episodes: int
+    overrides: tuple[str, ...] = ()
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}__{self.agent}__seed{self.seed}" + (f"__{self.label}" if self.label else "")
+
+
+@dataclass
+class Plan:
+    out: Path
+    jobs: list[Job]
+    eval_every: int
+    baseline_episodes: int
+    extra_overrides: tuple[str, ...] = field(default_factory=tuple)
+
+
+def config_file(task: str) -> Path:
+    return REPO_CONFIGS / f"{task}.yaml"
+
+
+def job_command(job: Job, run_dir: Path, eval_every: int, resume: bool) -> list[str]:
+    trainer = "none" if job.agent == "dqne" else "simulated"
+    sets = [f"agent.seed={job.seed}", f"episode.seed={job.seed}", f"episode.eval_every={eval_every}",
+            "episode.checkpoint_every=5",
+            f"episode.record_trajectories=[{','.join(str(e) for e in TRAJECTORY_EPISODES.get(job.task, ()))}]",
+            *job.overrides]
+    from auv_sil.launcher import free_udp_port  # unique within this sweep: jobs run concurrently
+
+    cmd = [sys.executable, "-m", "auv_sil", "up", "--config", str(config_file(job.task)),
+           "--ports", f"{free_udp_port()},{free_udp_port()}",
+           "--agent", job.agent, "--trainer", trainer, "--episodes", str(job.episodes), "--lockstep",
+           "--run-dir", str(run_dir), "--gcs-port", "14550"]
+    if resume:
+        cmd.append("--resume")
+    for s in sets:
+        cmd += ["--set", s]
+    return cmd
+
+
+def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
+    """Run (or resume, or skip) one job; returns its done.json content."""
+    run_dir = out / "runs" / job.name
+    done = run_dir / "done.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    resume = (run_dir / "checkpoint.pt").exists()
+    started = time.monotonic()
+    proc = subprocess.run(job_command(job, run_dir, eval_every, resume), capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{job.name}: auv-sil up exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    result = {"job": asdict(job), "wall_s": round(time.monotonic() - started, 1), "summary": summary}
+    done.write_text(json.dumps(result))
+    return result
+
+
+def run_baseline(task: str, out: Path, episodes: int) -> dict[str, Any]:
+    """LOS+PID through the bridge on the same task and start distribution."""
+    path = out / "baseline" / f"{task}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from auv_sil.launcher import free_udp_port
+
+    port = free_udp_port()
+    sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(config_file(task)),
+                            "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--tlog", ""],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "auv_sil", "follow", "--config", str(config_file(task)),
+                               "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes)],
+                              capture_output=True, text=True, timeout=3600)
+    finally:
+        sim.send_signal(2)
+        sim.wait(30)
+    if proc.returncode != 0:
+        raise RuntimeError(f"baseline {task}: follow exited {proc.returncode}:\n{proc.stderr[-2000:]}")
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    path.write_text(json.dumps(summary))
+    return summary
+
+
+def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None = None) -> list[dict[str, Any]]:
+    """Run every job, `workers` at a time, with a progress line per finished job."""
+    plan.out.mkdir(parents=True, exist_ok=True)
+    if backend == "ray":
+        return _sweep_ray(plan, address)
+    results: list[dict[str, Any]] = []
+    started = time.monotonic()
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_job, job, plan.out, plan.eval_every): job for job in plan.jobs}
+        for n, future in enumerate(as_completed(futures), start=1):
+            job = futures[future]
+            result = future.result()
+            results.append(result)
+            elapsed = time.monotonic() - started
+            eta = elapsed / n * (len(plan.jobs) - n)
+            print(f"[{n}/{len(plan.jobs)}] {job.name} done ({result['wall_s']:.0f} s); "
+                  f"elapsed {elapsed / 60:.1f} min, eta {eta / 60:.1f} min", file=sys.stderr, flush=True)
+    return results
+
+
+def _sweep_ray(plan: Plan, address: str | None) -> list[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs the 'ray' extra: pip install -e '.[ray]'") from None
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_job)
+    refs = [remote.remote(job, plan.out, plan.eval_every) for job in plan.jobs]
+    return ray.get(refs)
+
+
+# ----------------------------------------------------------------- analysis
+def read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+CONVERGED_MAX_ERROR_M = 5.0
+
+
+def episodes_to_converge(evals: list[tuple[int, float]]) -> int | None:
+    """The module docstring's definition; None if the run never converged."""
+    if len(evals) < 2:
+        return None
+    final = (evals[-1][1] + evals[-2][1]) / 2
+    if final > CONVERGED_MAX_ERROR_M:
+        return None
+    bound = max(1.2 * final, final + 1.0)
+    converged = None
+    for episode, error in reversed(evals):
+        if error > bound:
+            break
+        converged = episode
+    return converged
+
+
+def mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95% confidence interval (t distribution)."""
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    if not values:
+        return math.nan, math.nan
+    if len(values) == 1:
+        return values[0], math.nan
+    from scipy import stats
+
+    sem = statistics.stdev(values) / math.sqrt(len(values))
+    return statistics.fmean(values), sem * float(stats.t.ppf(0.975, len(values) - 1))
+
+
+def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    groups: dict[tuple[str, str, str], list[Job]] = {}
+    for job in plan.jobs:
+        groups.setdefault((job.task, job.agent, job.label), []).append(job)
+    for (task, agent, label), jobs in groups.items():
+        converge, final_rms, final_d = [], [], []
+        for job in jobs:
+            evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"]))
+                     for r in read_csv(plan.out / "runs" / job.name / "eval.csv")]
+            rms = [float(r["eval_rms_cross_track_m"]) for r in read_csv(plan.out / "runs" / job.name / "eval.csv")]
+            converge.append(episodes_to_converge(evals))
+            if rms:
+                final_rms.append(statistics.fmean(rms[-2:]))
+                final_d.append(statistics.fmean([e for _, e in evals[-2:]]))
+        reached = [c for c in converge if c is not None]
+        rms_mean, rms_ci = mean_ci(final_rms)
+        rows.append({
+            "task": task, "agent": agent, "variant": label, "seeds": len(jobs),
+            "converged_runs": len(reached),
+            "episodes_to_converge_median": statistics.median(reached) if reached else None,
+            "episodes_to_converge_min": min(reached) if reached else None,
+            "episodes_to_converge_max": max(reached) if reached else None,
+            "final_greedy_mean_abs_d_m": round(statistics.fmean(final_d), 3) if final_d else None,
+            "final_greedy_rms_xte_m": round(rms_mean, 3) if not math.isnan(rms_mean) else None,
+            "final_greedy_rms_xte_ci95_m": round(rms_ci, 3) if not math.isnan(rms_ci) else None,
+        })
+    for task, base in baselines.items():
+        rows.append({"task": task, "agent": "los-pid (baseline)", "variant": "", "seeds": base["episodes"],
+                     "converged_runs": None, "episodes_to_converge_median": None,
+                     "episodes_to_converge_min": None, "episodes_to_converge_max": None,
+                     "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
+                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None})
+    return rows
+
+
+def write_table(rows: list[dict[str, Any]], out: Path) -> None:
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| task | agent | variant | seeds | converged | episodes to converge, median [min-max] | "
+             "final greedy mean abs d (m) | final greedy RMS xte (m) |", "|" + "---|" * 8]
+    for r in rows:
+        conv = ("" if r["episodes_to_converge_median"] is None else
+                f"{r['episodes_to_converge_median']:g} [{r['episodes_to_converge_min']}-{r['episodes_to_converge_max']}]")
+        ci = f" +- {r['final_greedy_rms_xte_ci95_m']}" if r["final_greedy_rms_xte_ci95_m"] is not None else ""
+        lines.append(f"| {r['task']} | {r['agent']} | {r['variant']} | {r['seeds']} | "
+                     f"{'' if r['converged_runs'] is None else r['converged_runs']} | {conv} | "
+                     f"{r['final_greedy_mean_abs_d_m']} | {r['final_greedy_rms_xte_m']}{ci} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+
+
+def plot(plan: Plan) -> list[Path]:
+    """The paper's figures: trajectories, tracking error and cumulative reward with 95% CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from auv_sil.config import load_config
+    from autopilot_bridge.paths import make_path
+
+    figures = []
+    tasks = sorted({j.task for j in plan.jobs})
+    for task in tasks:
+        jobs = [j for j in plan.jobs if j.task == task and not j.label]
+        agents = [a for a in AGENTS if any(j.agent == a for j in jobs)]
+        # trajectories of the first seed at the paper's episodes, over the path that run used
+        fig, axes = plt.subplots(1, len(agents), figsize=(5 * len(agents), 4.5), squeeze=False)
+        for ax, agent in zip(axes[0], agents):
+            job = min((j for j in jobs if j.agent == agent), key=lambda j: j.seed)
+            run_config = plan.out / "runs" / job.name / "config.yaml"
+            path = make_path(load_config(run_config if run_config.exists() else config_file(task)).path)
+            pts = path.sample(400)
+            ax.plot([p[1] for p in pts], [p[0] for p in pts], "k--", lw=1.5, label="target")
+            for episode in TRAJECTORY_EPISODES[task]:
+                track = read_csv(plan.out / "runs" / job.name / "trajectories" / f"episode_{episode:04d}.csv")
+                if track:
+                    ax.plot([float(r["east"]) for r in track], [float(r["north"]) for r in track],
+                            lw=1, label=f"episode {episode}")
+            ax.set_title(f"{agent.upper()} ({task}, seed {job.seed})")
+            ax.set_xlabel("east (m)")
+            ax.set_ylabel("north (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.legend(fontsize=7)
+        figures.append(_save(fig, plan.out / f"trajectories_{task}.png"))
+        for column, ylabel, name, subset in (
+                ("mean_abs_d_m", "tracking error: mean |d| (m)", "tracking_error", agents),
+                ("env_return", "cumulative environment reward", "cumulative_reward",
+                 [a for a in agents if a in ("dqne", "dqnhe")])):
+            fig, ax = plt.subplots(figsize=(7, 4.5))
+            for agent in subset:
+                curves = [[float(r[column]) for r in read_csv(plan.out / "runs" / j.name / "metrics.csv")]
+                          for j in jobs if j.agent == agent]
+                curves = [c for c in curves if c]
+                if not curves:
+                    continue
+                n = min(len(c) for c in curves)
+                stats_ = [mean_ci([c[i] for c in curves]) for i in range(n)]
+                mean = [s[0] for s in stats_]
+                half = [0.0 if math.isnan(s[1]) else s[1] for s in stats_]
+                episodes = list(range(1, n + 1))
+                ax.plot(episodes, mean, label=f"{agent.upper()} (n={len(curves)})")
+                ax.fill_between(episodes, [m - h for m, h in zip(mean, half)],
+                                [m + h for m, h in zip(mean, half)], alpha=0.2)
+            ax.set_xlabel("episode")
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{task}: mean and 95% CI over seeds")
+            ax.legend()
+            figures.append(_save(fig, plan.out / f"{name}_{task}.png"))
+    return figures
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------- presets
+def paper_plan(out: Path, tasks: list[str], agents: list[str], seeds: int, episodes: dict[str, int],
+               eval_every: int) -> Plan:
+    jobs = [Job(task, agent, seed, episodes[task]) for task in tasks for agent in agents for seed in range(seeds)]
+    return Plan(out, jobs, eval_every, baseline_episodes=5)
+
+
+ABLATIONS: dict[str, tuple[str, list[Any]]] = {
+    "feedback": ("trainer.feedback_probability", [0.1, 0.3, 1.0]),
+    "error": ("trainer.error_rate", [0.0, 0.1, 0.3]),
+    "delay": ("trainer.delay_s", [0.2, 1.0, 4.0]),
+    "current": ("current.speed", [0.0, 0.2, 0.5]),
+}
+
+
+def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: int) -> Plan:
+    key, values = ABLATIONS[name]
+    jobs = [Job("line", "dqnhe", seed, episodes, (f"{key}={v}",), f"{name}={v}")
+            for v in values for seed in range(seeds)]
+    return Plan(out, jobs, eval_every, baseline_episodes=0)
+
+
+def run_experiment(plan: Plan, workers: int, backend: str, address: str | None) -> dict[str, Any]:
+    started = time.monotonic()
+    results = sweep(plan, workers, backend, address)
+    baselines = {}
+    if plan.baseline_episodes:
+        for task in sorted({j.task for j in plan.jobs}):
+            baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes)
+    rows = summarize(plan, baselines)
+    write_table(rows, plan.out)
+    figures = plot(plan) if not any(j.label for j in plan.jobs) else []
+    return {"command": "experiment", "out": str(plan.out), "jobs": len(results),
+            "workers": workers, "backend": backend, "wall_time_s": round(time.monotonic() - started, 1),
+            "summary": str(plan.out / "summary.md"), "figures": [str(f) for f in figures],
+            "table": rows, "cpu_count": os.cpu_count()}

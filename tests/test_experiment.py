@@ -1,0 +1,47 @@
+"""`auv-sil experiment --quick`: the whole pipeline end to end, every artefact produced."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+from learner.experiment import episodes_to_converge
+
+
+def test_quick_experiment_produces_every_artefact(tmp_path):
+    out = tmp_path / "exp"
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["jobs"] == 6
+    for task in ("line", "sinusoid"):
+        for figure in ("trajectories", "tracking_error", "cumulative_reward"):
+            png = out / f"{figure}_{task}.png"
+            assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        for agent in ("dqne", "dqnh", "dqnhe"):
+            run = out / "runs" / f"{task}__{agent}__seed0"
+            assert (run / "done.json").exists()
+            with open(run / "metrics.csv") as f:
+                assert len(list(csv.DictReader(f))) == 4
+            with open(run / "eval.csv") as f:
+                assert [r["episode"] for r in csv.DictReader(f)] == ["2", "4"]
+            assert (run / "trajectories" / "episode_0001.csv").exists()
+    rows = json.loads((out / "summary.json").read_text())
+    assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
+    assert "| line | los-pid (baseline) |" in (out / "summary.md").read_text()
+    # a second run finds every job done and redoes nothing
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.csv")}
+    again = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.csv")} == stamps
+
+
+def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_level():
+    assert episodes_to_converge([(5, 9.0), (10, 2.0), (15, 4.0), (20, 1.6), (25, 1.5), (30, 1.7)]) == 20
+    assert episodes_to_converge([(5, 1.0), (10, 1.1), (15, 1.2)]) == 5
+    assert episodes_to_converge([(5, 12.0), (10, 11.0), (15, 10.0)]) is None  # never good enough
+    assert episodes_to_converge([(5, 1.0)]) is None

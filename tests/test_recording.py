@@ -1,0 +1,307 @@
+"""The rerun recording: a Recorder's .rrd read back, three processes' parts as one recording, and
+`auv-sil replay` of .tlogs written by the simulator and by MAVProxy relaying it."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from auv_sil.config import ConfigError, dump_config, load_config
+from auv_sil.mav import MAV_CMD_SIM_RESET, PWM_IGNORE, mavlink
+from auv_sil.recording import Recorder, merge_parts, part_path, recording_id_for
+from autopilot_bridge.paths import make_path
+from conftest import CONFIGS, REPO, Proc, client, command, free_udp_port, wait_for
+
+STEP_ENTITIES = ["/world/auv/truth", "/world/auv/estimate", "/world/auv/estimate/uncertainty",
+                 "/world/auv/heading", "/world/los/S", "/world/los/P", "/world/los/d",
+                 "/plots/d", "/plots/course_error", "/plots/rudder", "/plots/env_reward",
+                 "/plots/epsilon", "/plots/loss"]
+
+
+@pytest.fixture(autouse=True)
+def strict_rerun():
+    before = rr.strict_mode()
+    rr.set_strict_mode(True)  # a wrong rerun call raises instead of warning
+    yield
+    rr.set_strict_mode(before)
+
+
+def read_rrd(path: Path) -> dict[str, list[dict]]:
+    """entity -> rows, each a dict of timelines (sim_time in ns) and component values."""
+    rows: dict[str, list[dict]] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        names = [n for n in batch.schema.names if n not in ("rerun.controls.RowId", "log_time", "wall_time")]
+        columns = {}
+        for name in names:
+            column = batch.column(name)
+            if name == "sim_time":
+                column = column.cast("int64")
+            columns[name] = column.to_pylist()
+        for i in range(chunk.num_rows):
+            row = {name: values[i] for name, values in columns.items()}
+            row["static"] = chunk.is_static
+            rows.setdefault(chunk.entity_path, []).append(row)
+    return rows
+
+
+def temporal(rows: dict[str, list[dict]], entity: str) -> list[dict]:
+    return sorted((r for r in rows.get(entity, []) if not r["static"]),
+                  key=lambda r: (r.get("sim_time", 0), r.get("step", 0)))
+
+
+def observation(i: int) -> SimpleNamespace:
+    """A synthetic bridge Observation: the AUV 6 m east of a northward line, closing in."""
+    north, east = 1.5 * i, 6.0 - 0.1 * i
+    est = SimpleNamespace(north=north + 0.2, east=east - 0.1, heading=math.radians(-10),
+                          position_covariance=((4.0, 0.5), (0.5, 1.0)))
+    truth = SimpleNamespace(north=north, east=east, heading=math.radians(-9))
+    return SimpleNamespace(
+        d=east, cross_track=east - 0.1, truth_cross_track=east, course_error=math.radians(5 + i),
+        estimate=est, truth=truth, point=(north + 0.2, 0.0), target=(north + 10.2, 0.0))
+
+
+def test_recorder_writes_the_scene_series_and_events_on_three_timelines(tmp_path):
+    config = load_config(CONFIGS / "line.yaml")
+    out = tmp_path / "run.rrd"
+    rec = Recorder.open(config.recording, "rid-0001", "learner", save_path=out, name="unit test")
+    rec.log_path(make_path(config.path))
+    for i in range(30):
+        rec.log_step(100 + i, 3, 50.0 + 0.1 * i, observation(i), rudder=math.radians(10), env_reward=-0.1 * i,
+                     epsilon=0.5, loss=None if i < 5 else 0.01 * i)
+        if i == 12:
+            rec.log_human_reward(0.8, 50.0 + 0.1 * 11, step=111, position=(16.5, 4.9), note="good")
+    rec.log_event("geofence close", "WARNING")
+    rec.log_episode_end(3, 4.5, env_return=-43.5, steps=30, termination="path_end")
+    rec.close()
+
+    reader = RrdReader(out)
+    (store,) = reader.recordings()
+    assert (store.application_id, store.recording_id) == ("auv-sil", "rid-0001")
+    assert len(reader.blueprints()) == 1  # the default blueprint travels with the scene owner's part
+    rows = read_rrd(out)
+    for entity in STEP_ENTITIES + ["/world/path", "/events/learner", "/plots/tracking_error", "/world/human_reward"]:
+        assert entity in rows, f"{entity} missing; got {sorted(rows)}"
+
+    (path_row,) = [r for r in rows["/world/path"] if "LineStrips2D:strips" in r]
+    assert path_row["static"]
+    strip = path_row["LineStrips2D:strips"][0]
+    assert strip[0] == pytest.approx([0.0, 0.0]) and strip[-1] == pytest.approx([0.0, -150.0])  # x=east, y=-north
+
+    d = temporal(rows, "/plots/d")
+    assert [r["Scalars:scalars"][0] for r in d] == pytest.approx([6.0 - 0.1 * i for i in range(30)])
+    assert [r["step"] for r in d] == list(range(100, 130))
+    assert {r["episode"] for r in d} == {3}
+    assert [r["sim_time"] for r in d] == [round((50.0 + 0.1 * i) * 1e9) for i in range(30)]
+    course = temporal(rows, "/plots/course_error")
+    assert course[3]["Scalars:scalars"][0] == pytest.approx(8.0)  # degrees at the display edge
+    assert len(temporal(rows, "/plots/loss")) == 25  # None is not logged
+
+    truth = temporal(rows, "/world/auv/truth")
+    assert truth[10]["Points2D:positions"][0] == pytest.approx([6.0 - 1.0, -15.0], abs=1e-4)
+    styles = [r for r in rows["/world/auv/truth"] if r["static"]]
+    assert styles and "Points2D:colors" in styles[0]  # the style is static, steps carry positions only
+    arrow = temporal(rows, "/world/auv/heading")[0]["Arrows2D:vectors"][0]
+    assert math.hypot(*arrow) == pytest.approx(config.recording.heading_arrow_m, rel=1e-4)
+    assert arrow[0] < 0 and arrow[1] < 0  # heading -10 deg: north-west is up-left
+    ellipse = temporal(rows, "/world/auv/estimate/uncertainty")[0]["LineStrips2D:strips"][0]
+    radius = max(math.hypot(x - (6.0 - 0.1), y + 0.2) for x, y in ellipse)
+    assert radius == pytest.approx(2.0 * math.sqrt(4.0 + 0.2), rel=0.05)  # 2 sigma of the major axis
+    d_segment = temporal(rows, "/world/los/d")[0]["LineStrips2D:strips"][0]
+    assert d_segment[1] == pytest.approx([0.0, -0.2], abs=1e-4)  # ends at P
+
+    (reward,) = temporal(rows, "/plots/human_reward")
+    assert reward["Scalars:scalars"] == [0.8]
+    assert reward["sim_time"] == round(51.1 * 1e9) and reward["step"] == 111
+    (marker,) = temporal(rows, "/world/human_reward")
+    assert marker["Points2D:positions"][0] == pytest.approx([4.9, -16.5])
+    texts = [r["TextLog:text"][0] for r in temporal(rows, "/events/learner")]
+    assert any("human reward +0.80" in t for t in texts) and "geofence close" in texts
+    assert any(t.startswith("episode 3 ended (path_end)") for t in texts)
+    warn = [r for r in temporal(rows, "/events/learner") if r["TextLog:text"][0] == "geofence close"][0]
+    assert warn["TextLog:level"] == ["WARN"] and warn["step"] == 129  # stamped with the current step
+    (error,) = temporal(rows, "/plots/tracking_error")
+    assert error["Scalars:scalars"] == [4.5] and error["episode"] == 3
+
+
+def test_three_processes_write_parts_of_one_recording(tmp_path):
+    config = load_config(None)
+    rid = recording_id_for(tmp_path)
+    parts = []
+    whole_track = replace(config.recording, trail_s=0)  # the blueprint then shows all history
+    for role in ("learner", "sim", "station"):
+        path = part_path(tmp_path, role)
+        parts.append(path)
+        with Recorder.open(whole_track, rid, role, save_path=path) as rec:
+            rec.set_time(1.0 + len(parts))
+            rec.log_event(f"{role} up")
+    assert part_path(tmp_path, "learner").name == "recording.learner.2.rrd"  # a resumed run adds a part
+    ids = {(s.application_id, s.recording_id) for p in parts for s in RrdReader(p).recordings()}
+    assert ids == {("auv-sil", rid)}
+    assert [len(RrdReader(p).blueprints()) for p in parts] == [1, 0, 0]  # only the scene owner's
+    merged = merge_parts(parts, tmp_path / "run.rrd")
+    (store,) = RrdReader(merged).recordings()
+    assert store.recording_id == rid
+    rows = read_rrd(merged)
+    assert {e for e in rows if e.startswith("/events/")} == {"/events/learner", "/events/sim", "/events/station"}
+    # A recording id in the config wins, so separately started processes join one recording.
+    fixed = replace(config.recording, recording_id="shared-run-7")
+    with Recorder.open(fixed, rid, "sim", save_path=tmp_path / "x.rrd") as rec:
+        assert rec.recording_id == "shared-run-7"
+
+
+def test_without_a_sink_or_when_disabled_nothing_is_recorded(tmp_path):
+    config = load_config(None)
+    idle = Recorder.open(config.recording, "r", "learner")  # no file, no viewer: no stream at all
+    off = Recorder.open(replace(config.recording, enabled=False), "r", "learner", save_path=tmp_path / "off.rrd")
+    for rec in (idle, off):
+        assert not rec.enabled
+        rec.log_step(1, 1, 0.1, observation(1), 0.0, 0.0, 0.5, None)
+        rec.log_human_reward(-0.5, 0.1)
+        rec.log_episode_end(1, 1.0)
+        rec.close()
+    assert not (tmp_path / "off.rrd").exists()
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("viewer_memory_limit", "lots", "share of RAM"),
+    ("viewer_url", "http://localhost:9876", "/proxy"),
+    ("batch_steps", 0, "must be in [1, 1000]"),
+    ("recording_id", "has space", "letters, digits"),
+])
+def test_recording_config_refuses_impossible_values(key, value, message):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, [f"recording.{key}={value}"])
+    assert f"recording.{key}" in str(err.value) and message in str(err.value)
+
+
+# ----------------------------------------------------------------------------- replay
+
+def start_sim(cwd: Path, port: int, tlog: Path) -> Proc:
+    return Proc(["sim", "--config", str(CONFIGS / "line.yaml"), "--speed", "10",
+                 "--out", f"udpout:127.0.0.1:{port}", "--tlog", str(tlog)], cwd=cwd)
+
+
+def steer(conn, seconds: float, pwm: int = 1900) -> None:
+    """Arm the vehicle and hold the rudder over by RC override for `seconds` of wall time."""
+    wait_for(conn, "HEARTBEAT", 20.0, lambda m: m.get_srcSystem() == 1 and m.type == mavlink.MAV_TYPE_SUBMARINE)
+    ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        conn.mav.rc_channels_override_send(1, 1, pwm, *([PWM_IGNORE] * 7))
+        conn.recv_match(blocking=True, timeout=0.1)
+
+
+def replay(tlog: Path, *extra: str) -> dict:
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "replay", str(tlog), *extra], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_replay_of_a_simulator_tlog_draws_track_truth_path_rudder_and_events(tmp_path):
+    port = free_udp_port()
+    tlog = tmp_path / "sim.tlog"
+    conn = client(port)
+    sim = start_sim(tmp_path, port, tlog)
+    try:
+        steer(conn, 1.5)  # ~15 s of vehicle time at --speed 10
+        ack = command(conn, MAV_CMD_SIM_RESET, 0.0, 0.0, 0.0, 1.5, 7.0, 1.0, 0.0)  # an episode starts
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        steer(conn, 1.5)
+    finally:
+        code = sim.stop()
+        conn.close()
+    assert code == 0, sim.stderr[-2000:]
+    dump_config(load_config(CONFIGS / "line.yaml"), tmp_path / "config.yaml")  # a run directory
+
+    summary = replay(tlog)
+    rrd = tlog.with_suffix(".rrd")
+    assert summary["command"] == "replay" and summary["rrd"] == str(rrd)
+    assert summary["vehicle_system"] == 1 and summary["path"] == "line"
+    assert summary["config"] == str(tmp_path / "config.yaml") and summary["origin"] == "config"
+    assert summary["positions"] >= 10 and summary["truth"] >= 100 and summary["statustext"] >= 1
+
+    rows = read_rrd(rrd)
+    assert any(r["static"] for r in rows["/world/path"])
+    truth, fixes = temporal(rows, "/world/auv/truth"), temporal(rows, "/world/auv/estimate")
+    assert len(truth) == summary["truth"] and len(fixes) == summary["positions"]
+    assert all("sim_time" in r for r in truth + fixes)
+    # Fixes are truth + ~1 m noise (and the odd outlier): they lie near the truth of their time.
+    misses = sorted(math.dist(min(truth, key=lambda r: abs(r["sim_time"] - fix["sim_time"]))["Points2D:positions"][0],
+                              fix["Points2D:positions"][0]) for fix in fixes)
+    assert misses[len(misses) // 2] < 3.0 and misses[int(0.8 * len(misses))] < 6.0, misses
+    # Full starboard rudder turns the vehicle clockwise: from north towards east (x grows).
+    assert truth[-1]["Points2D:positions"][0][0] > truth[0]["Points2D:positions"][0][0] + 5
+    rudder = [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/rudder")]
+    assert max(rudder) == pytest.approx(20.0, abs=0.5)  # 1900 us = +rudder_limit_deg
+    assert len(temporal(rows, "/plots/d")) == summary["positions"]
+    assert len(temporal(rows, "/world/los/S")) == summary["positions"]
+    texts = [r["TextLog:text"][0] for r in temporal(rows, "/events/replay")]
+    assert any("auv-sil vehicle up" in t for t in texts) and "Armed" in texts
+    assert summary["episodes"] == 1 and any("episode 1: vehicle reset" in t for t in texts)
+    errors = temporal(rows, "/plots/tracking_error")  # mean |d| before and after the reset
+    assert [r["episode"] for r in errors] == [0, 1] and all(r["Scalars:scalars"][0] > 0 for r in errors)
+    after_reset = [r for r in truth if r["episode"] == 1]
+    assert after_reset and math.dist(after_reset[0]["Points2D:positions"][0], [0.0, 0.0]) < 1.0
+
+
+def mavproxy_executable() -> str:
+    candidate = Path(sys.executable).parent / "mavproxy.py"
+    if not candidate.exists():
+        pytest.skip("mavproxy.py not installed")
+    return str(candidate)
+
+
+def test_replay_of_a_mavproxy_tlog_keeps_only_the_vehicle(tmp_path):
+    exe = mavproxy_executable()
+    vehicle_port, client_port = free_udp_port(), free_udp_port()
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    mavproxy = subprocess.Popen(
+        [sys.executable, exe, "--daemon", "--non-interactive", f"--master=udpin:127.0.0.1:{vehicle_port}",
+         f"--out=udpout:127.0.0.1:{client_port}", f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
+        cwd=state, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    conn = client(client_port)
+    sim = None
+    try:
+        sim = start_sim(tmp_path, vehicle_port, tmp_path / "sim.tlog")
+        steer(conn, 2.0)
+    finally:
+        code = sim.stop() if sim is not None else None
+        conn.close()
+        if mavproxy.poll() is None:
+            mavproxy.send_signal(signal.SIGTERM)
+        try:
+            mavproxy.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            mavproxy.kill()
+            mavproxy.communicate()
+    assert code == 0, sim.stderr[-2000:]
+    tlog = state / "mav.tlog"
+    assert tlog.exists() and tlog.stat().st_size > 0, sorted(p.name for p in state.rglob("*"))
+
+    summary = replay(tlog, "--save", str(tmp_path / "mav.rrd"))
+    assert summary["vehicle_system"] == 1  # MAVProxy's and the controller's own messages are not the vehicle
+    assert summary["path"] is None and summary["positions"] >= 5 and summary["truth"] >= 50
+    rows = read_rrd(tmp_path / "mav.rrd")
+    assert "/world/path" not in rows
+    fixes = temporal(rows, "/world/auv/estimate")
+    assert len(fixes) == summary["positions"]
+    if summary["origin"] == "first_fix":
+        assert fixes[0]["Points2D:positions"][0] == pytest.approx([0.0, 0.0], abs=1e-3)
+    rudder = [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/rudder_pwm")]
+    assert max(rudder) >= 1850  # the RC override went through MAVProxy to the vehicle and back
+    assert any(r["TextLog:text"][0] == "Armed" for r in temporal(rows, "/events/replay"))
