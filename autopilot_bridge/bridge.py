@@ -87,6 +87,7 @@ class Bridge:
     def connect(self, arm: bool = True) -> None:
         """Wait for the vehicle, learn its clock mode, request streams and the origin, arm."""
         self.link.wait_vehicle()
+        self.intake.reset_clock()
         ack = self.link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN])
         if ack.result == mavlink.MAV_RESULT_ACCEPTED:
             self.link.poll(0.2)

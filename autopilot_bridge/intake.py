@@ -46,6 +46,12 @@ class TelemetryIntake:
         self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
         self.last_rudder_pwm: int | None = None
 
+    def reset_clock(self) -> None:
+        """Forget the vehicle clock (a new connection: the vehicle may have rebooted)."""
+        self.vehicle_time_ms = None
+        self.vehicle_time_s = None
+        self.epoch_ms = 0
+
     def start_epoch(self) -> None:
         """Measure time from now on (an episode starts); older messages become stale."""
         self.epoch_ms = self.vehicle_time_ms or 0
@@ -76,6 +82,9 @@ class TelemetryIntake:
         t = self._seconds(msg.time_boot_ms)
         if not (math.isfinite(msg.yaw) and math.isfinite(msg.yawspeed)) or abs(msg.yaw) > 7:
             self.refused["attitude_invalid"] += 1
+            return
+        if self.vehicle_time_ms is not None and msg.time_boot_ms + 1000 < self.vehicle_time_ms:
+            self.refused["clock_went_back"] += 1  # a reboot, or a replayed old message
             return
         if not self._plausible_time(t):
             return

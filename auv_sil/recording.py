@@ -18,8 +18,8 @@ join one recording), else from the caller: the learner uses `recording_id_for(ru
 id to the simulator and the station (`--set recording.recording_id=...`).
 
 Only the process that owns the scene (role learner, follow or replay: `scene=True`) writes the
-static path, the series styles and the default blueprint; the others log what only they know
-(events; the station its trainer's presses) under their own role.
+series styles, the default blueprint and (`log_path`) the static path; the others log what only
+they know (their events) under their own role.
 
 Entities, timelines, units
 --------------------------
@@ -36,19 +36,23 @@ episode tracking_error (mean |d|, m) and episode_return. Text under `events/<rol
 
 Timelines: `sim_time` (duration: the vehicle's clock, seconds since it booted, the same clock
 the MAVLink messages and the station's reward stamps carry), `step` (sequence: the learner's
-global step counter) and `episode` (sequence); rerun adds `log_time` (wall clock) itself.
+global step counter) and `episode` (sequence); rerun adds `log_time` (wall clock) to what is
+logged one row at a time, and replays add `wall_time` (the tlog's receive time).
 
 Bounded memory
 --------------
-Nothing is accumulated in this process: every call is handed to the SDK, whose batcher sends it
-to the file or the viewer within `recording.flush_tick_s`. Tracks are drawn by the viewer from
-the per-step points (the blueprint's visible time range of `recording.trail_s`), not by
-re-sending growing polylines. A Recorder with no sink (no save path, no viewer) is disabled:
-a stream without a sink would buffer everything in memory. A viewer this process spawns
-(`spawn=True`) gets `memory_limit=recording.viewer_memory_limit`, at which it drops the oldest
-data (and its gRPC server keeps at most `recording.viewer_server_memory_limit` for late
-joiners); start your own with `rerun --memory-limit 2GB --server-memory-limit 512MiB`. The .rrd footer keeps one small entry per
-written chunk (`recording.write_footer`).
+Nothing grows in this process. Per-step rows wait in a small buffer of at most
+`recording.batch_steps` steps (and at most `recording.flush_tick_s`) and go out with
+`send_columns`, ~20x cheaper per row than `log`; the SDK's batcher then writes them to the file
+or the viewer. Tracks are drawn by the viewer from the per-step points (the blueprint's visible
+time range of `recording.trail_s`), not by re-sending growing polylines. A Recorder with no
+sink (no save path, no viewer) is disabled, because a stream without a sink would buffer
+everything in memory. A viewer spawned here (`spawn=True`, `spawn_viewer`) gets
+`memory_limit=recording.viewer_memory_limit`, at which it drops the oldest data, and its gRPC
+server keeps at most `recording.viewer_server_memory_limit` for viewers that join late; start
+your own the same way: `rerun --memory-limit 2GB --server-memory-limit 512MiB`. The SDK keeps
+one small footer entry per written chunk until the .rrd closes (`recording.write_footer`).
+A viewer that cannot be reached is logged, never raised (closing then waits up to ~10 s).
 """
 
 from __future__ import annotations

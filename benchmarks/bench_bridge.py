@@ -29,7 +29,8 @@ Parts (each writes its section of benchmarks/results/bridge.json; --part all run
             over --repeats replays; --pin off|on|both runs the loop unpinned and/or with both
             processes on one core.
 
-    /tmp/venv/bin/python benchmarks/bench_bridge.py --part all
+    /tmp/venv/bin/python benchmarks/bench_bridge.py --part all \\
+        --tasks line,sinusoid,sinusoid_60,line_follow,sinusoid_follow
     /tmp/venv/bin/python benchmarks/bench_bridge.py --part accuracy --steps 6000 --tasks line
 """
 
@@ -340,7 +341,8 @@ def replay(run: dict, estimator_overrides: list[str]) -> tuple[Errors, dict]:
 
 
 def part_accuracy(args) -> dict:
-    out = {"steps": args.steps, "simulated_s": args.steps * 0.1, "start_offset_m": START_OFFSET_M,
+    out = {"long_run_steps": args.steps, "long_run_simulated_s": args.steps * 0.1,
+           "start_offset_m": START_OFFSET_M,
            "sensor_noise": "sensors section defaults via configs/line.yaml (heading 0.5 deg, "
                            "position 1 m, 5% outliers of 20 m, 5% dropouts, velocity 0.02 m/s)",
            "tasks": {}}
@@ -390,7 +392,7 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
     config = load_config(CONFIG, run["overrides"])
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     results = {"receive_parse_us": [], "receive_parse_intake_ekf_us": [], "observe_us": [],
-               "total_us": []}
+               "total_us": [], "cpu_send_receive_parse_us": [], "cpu_send_full_us": []}
     pre, steps_data = steps_data[0] + steps_data[1], steps_data[1:]  # connect + reset telemetry
     n_steps = len(steps_data) - 1
     for rep in range(repeats):
@@ -411,6 +413,7 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
                     bridge.link.listeners.clear()
                 obs = bridge.last
                 t_poll, t_obs = [], []
+                cpu0 = time.process_time()
                 for k in range(1, n_steps + 1):
                     for buf in steps_data[k]:
                         sender.sendto(buf, ("127.0.0.1", port))
@@ -422,6 +425,8 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
                         obs = bridge.observe(bridge.intake.vehicle_time_s, 0.1)
                         t_obs.append(time.perf_counter() - t1)
                     t_poll.append(t1 - t0)
+                cpu = (time.process_time() - cpu0) / n_steps * 1e6
+                results["cpu_send_full_us" if with_listeners else "cpu_send_receive_parse_us"].append(cpu)
                 if with_listeners:
                     results["receive_parse_intake_ekf_us"].append(statistics.median(t_poll) * 1e6)
                     results["observe_us"].append(statistics.median(t_obs) * 1e6)
@@ -436,10 +441,51 @@ def per_step_cost(steps_data: list[list[bytes]], run: dict, repeats: int) -> dic
     means = [v for k, v in results.items() if k.startswith("mean_total_us_")]
     out = {k: round(statistics.median(v), 1) for k, v in results.items() if not k.startswith("mean_")}
     out["mean_total_us"] = round(statistics.median(means), 1)
+    out["cpu_bridge_extra_us"] = round(out["cpu_send_full_us"] - out["cpu_send_receive_parse_us"], 1)
+    out["in_process"] = in_process_cost(steps_data, pre, run, repeats)
     out["steps_timed"] = n_steps
     out["repeats"] = repeats
     out["datagrams_per_step"] = round(sum(len(s) for s in steps_data[1:]) / n_steps, 2)
     return out
+
+
+def in_process_cost(steps_data: list[list[bytes]], pre: list[bytes], run: dict, repeats: int) -> dict:
+    """The same steps without sockets: parse_buffer, the link's per-message handling and the
+    listeners (intake + EKF), then observe; CPU time (process_time) per step, medians."""
+    config = load_config(CONFIG, run["overrides"])
+    out = {"parse_us": [], "intake_ekf_us": [], "observe_us": [], "total_us": []}
+    n_steps = len(steps_data) - 1
+    for _ in range(repeats):
+        bridge = Bridge(config, f"udpin:127.0.0.1:{free_port()}")
+        link = bridge.link
+        note = getattr(link, "_note", None) or (lambda m: [f(m) for f in link.listeners])
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        ctl = controller(config)
+        try:
+            for buf in pre:
+                for msg in parser.parse_buffer(buf) or []:
+                    note(msg)
+            begin_episode_offline(bridge, next(iter(run["begins"].values())))
+            obs = bridge.last
+            parse = feed = observe = 0.0
+            for k in range(1, n_steps + 1):
+                c0 = time.process_time()
+                msgs = [m for buf in steps_data[k] for m in (parser.parse_buffer(buf) or [])]
+                c1 = time.process_time()
+                for msg in msgs:
+                    note(msg)
+                c2 = time.process_time()
+                bridge.rudder_rad = bridge.safety.limit(ctl(obs, 0.1), 0.1)
+                obs = bridge.observe(bridge.intake.vehicle_time_s, 0.1)
+                c3 = time.process_time()
+                parse, feed, observe = parse + c1 - c0, feed + c2 - c1, observe + c3 - c2
+        finally:
+            link.close()
+        for key, value in (("parse_us", parse), ("intake_ekf_us", feed), ("observe_us", observe),
+                           ("total_us", parse + feed + observe)):
+            out[key].append(value / n_steps * 1e6)
+    return {k: round(statistics.median(v), 1) for k, v in out.items()}
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -550,17 +596,20 @@ def main() -> int:
     args = p.parse_args()
 
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    results["machine"] = machine()
-    results["date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    results["command"] = " ".join([Path(sys.executable).name, *sys.argv])
+    stamp = {"command": " ".join(["python", *sys.argv]),
+             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+             "machine": machine()}
     if args.part in ("accuracy", "all"):
         accuracy = part_accuracy(args)
+        for entry in accuracy["tasks"].values():
+            entry.update(stamp)
         old = results.get("accuracy", {}).get("tasks", {})
-        old = {t: {**e, "steps": e.get("steps", results["accuracy"].get("steps"))} for t, e in old.items()}
         accuracy["tasks"] = {**old, **accuracy["tasks"]}  # a run of some tasks keeps the others
         results["accuracy"] = accuracy
     if args.part in ("cost", "all"):
-        results["cost"] = part_cost(args)
+        results["cost"] = {**part_cost(args), **stamp}
+    for key in ("machine", "date", "command"):  # older layout: one stamp for the whole file
+        results.pop(key, None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1) + "\n")
     print(json.dumps({"command": "bench_bridge", "out": str(args.out),

@@ -31,6 +31,7 @@ import torch
 from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
 from autopilot_bridge.bridge import Bridge
+from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, start_pose, termination
 from autopilot_bridge.features import state_dim
 from learner.credit import HumanCredit, apply_human_reward
@@ -97,6 +98,7 @@ class Learner:
         self.episode = 0
         self.stop_requested = False
         self.verdicts_missed = 0
+        self.link_losses = 0
         if resume:
             self._restore(load_checkpoint(run_dir / CHECKPOINT))
         else:
@@ -146,7 +148,7 @@ class Learner:
                 log.warning("no ground station heard within %gs: training without it",
                             self.config.trainer.connect_timeout_s)
             while self.episode < episodes and not self.stop_requested:
-                row = self.run_episode(self.episode + 1)
+                row = self.run_episode_through_link_loss(self.episode + 1)
                 if row is None:  # interrupted mid-episode
                     break
                 self.episode += 1
@@ -171,9 +173,38 @@ class Learner:
             "best_mean_abs_d_m": min((r["mean_abs_d_m"] for r in rows), default=None),
             "steps": self.agent.steps, "updates": self.agent.updates,
             "human_refused": self.station.refused if self.station else 0,
-            "verdicts_missed": self.verdicts_missed,
+            "verdicts_missed": self.verdicts_missed, "link_losses": self.link_losses,
             "wall_time_s": round(time.monotonic() - started, 2),
         }
+
+    def run_episode_through_link_loss(self, episode: int) -> dict[str, Any] | None:
+        """Run an episode; on link loss stop learning, keep all state, wait for the vehicle,
+        reconnect and run the episode again from its start (its stored transitions are kept)."""
+        while True:
+            try:
+                return self.run_episode(episode)
+            except LinkError as err:
+                log.warning("link lost (%s): learning stopped, state kept; waiting up to %gs for "
+                            "the vehicle", err, self.config.link.reconnect_timeout_s)
+                self.link_losses += 1
+                self.checkpoint()
+                self._reconnect()
+
+    def _reconnect(self) -> None:
+        deadline = time.monotonic() + self.config.link.reconnect_timeout_s
+        link = self.bridge.link
+        while not self.stop_requested:
+            link.link_up = False
+            try:
+                link.wait_vehicle(timeout_s=2.0)
+                self.bridge.connect()
+                log.warning("vehicle back: learning resumes at episode %d", self.episode + 1)
+                return
+            except LinkError:
+                if time.monotonic() > deadline:
+                    raise
+                if self.station is not None:
+                    self.station.poll(0.0)
 
     def evaluate_now(self) -> dict[str, Any]:
         """Greedy evaluation from the fixed starts; a row of eval.csv."""

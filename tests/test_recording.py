@@ -305,3 +305,13 @@ def test_replay_of_a_mavproxy_tlog_keeps_only_the_vehicle(tmp_path):
     rudder = [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/rudder_pwm")]
     assert max(rudder) >= 1850  # the RC override went through MAVProxy to the vehicle and back
     assert any(r["TextLog:text"][0] == "Armed" for r in temporal(rows, "/events/replay"))
+
+
+def test_replay_refuses_a_file_that_is_not_a_telemetry_log(tmp_path):
+    junk = tmp_path / "notes.tlog"
+    junk.write_bytes(b"this is not MAVLink at all\n" * 50)
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "replay", str(junk)], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, (done.stdout, done.stderr[-2000:])
+    assert "notes.tlog" in done.stderr and "no MAVLink messages" in done.stderr
+    assert not junk.with_suffix(".rrd").exists()

@@ -20,6 +20,8 @@ class LinkConfig:
     """Link is lost after this long without a vehicle heartbeat."""
     connect_timeout_s: float = 30.0
     """How long to wait for the first vehicle heartbeat."""
+    reconnect_timeout_s: float = 300.0
+    """learn: after a link loss, wait this long for the vehicle to come back before giving up."""
     step_timeout_s: float = 0.05
     """Lockstep: resend a SIM_STEP frame when its ack is this late (wall-clock s)."""
     attitude_hz: float = 10.0
@@ -41,7 +43,7 @@ class LinkConfig:
         for key in ("system_id",):
             require(1 <= getattr(self, key) <= 255, key, "must be a MAVLink id in 1..255")
         require(0 <= self.component_id <= 255, "component_id", "must be in 0..255")
-        for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s"):
+        for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s", "reconnect_timeout_s"):
             require(getattr(self, key) > 0, key, "must be > 0")
         require(-90 <= self.origin_lat_deg <= 90, "origin_lat_deg", "must be in [-90, 90]")
         require(-180 <= self.origin_lon_deg <= 180, "origin_lon_deg", "must be in [-180, 180]")
