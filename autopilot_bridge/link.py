@@ -34,6 +34,8 @@ from typing import Any, Callable
 
 from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, connect, mavlink, read_messages
 from auv_sil.sections.link import LinkConfig
+from auv_sil import signing
+from auv_sil.signing import load_key
 from auv_sil.tlog import TlogWriter
 
 log = logging.getLogger("autopilot_bridge.link")
@@ -70,6 +72,8 @@ class VehicleLink:
         self.cfg = cfg
         self.connection = master or cfg.master
         self.conn = connect(self.connection, cfg.system_id, cfg.component_id)
+        if cfg.signing_key_file:
+            signing.sign(self.conn.mav, load_key(cfg.signing_key_file, "link.signing_key_file"), link_id=1)
         self.mav = self.conn.mav
         self.tlog = tlog or TlogWriter(None)
         self.target_system = 0

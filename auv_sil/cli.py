@@ -297,6 +297,25 @@ def run_replay(args: argparse.Namespace) -> dict[str, Any]:
         raise BadInput(str(err)) from None
 
 
+def _keygen_parser(sub: Any) -> None:
+    p = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (mode 0600)")
+    p.add_argument("file")
+    p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(run=run_keygen)
+
+
+def run_keygen(args: argparse.Namespace) -> dict[str, Any]:
+    from auv_sil.signing import create_key
+
+    try:
+        path = create_key(args.file)
+    except FileExistsError:
+        raise BadInput(f"{args.file}: exists already (a key is never overwritten)") from None
+    except OSError as err:
+        raise BadInput(f"{args.file}: cannot create: {err.strerror}") from None
+    return {"command": "keygen", "key_file": str(path), "mode": "0600"}
+
+
 def _stop_on_signals(stop: Callable[[], None]) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -313,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     _learn_parser(sub)
     _up_parser(sub)
     _experiment_parser(sub)
+    _keygen_parser(sub)
     _station_parser(sub)
     _netem_parser(sub)
     _replay_parser(sub)

@@ -314,13 +314,16 @@ class Recorder:
         cfg: the `recording` config section. recording_id: the run's id (`recording.recording_id`
         wins when set; None and unset: a fresh id). role: learner | sim | station | replay | ...
         save_path: write this process's part there (`part_path(run_dir, role)`). connect: stream
-        to a viewer at this gRPC URL (True: `recording.viewer_url`). spawn: start a viewer (with
+        to a viewer at this gRPC URL (True: `recording.viewer_url`; None: per
+        `recording.stream_to_viewer`). spawn: start a viewer (with
         `recording.viewer_memory_limit`) and stream to it. scene: write the series styles and
         the default blueprint (default: for roles learner/follow/replay); the path itself is
         `log_path`. name: recording name shown in the viewer. control_period_s: to size the
         blueprint's trail on the step timeline. With no sink at all the recorder is disabled.
         """
         rid = cfg.recording_id or recording_id or new_recording_id()
+        if connect is None and cfg.stream_to_viewer:
+            connect = True
         url = cfg.viewer_url if connect is True else (connect or None)
         if spawn and url is None:
             url = cfg.viewer_url

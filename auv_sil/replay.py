@@ -49,7 +49,8 @@ class ReplayError(ValueError):
     """The file is not a telemetry log we can replay (bad input, exit 2)."""
 
 
-def _severity_level(severity: int) -> str:
+def severity_level(severity: int) -> str:
+    """The rerun TextLog level of a MAVLink STATUSTEXT severity."""
     if severity <= mavlink.MAV_SEVERITY_CRITICAL:
         return "CRITICAL"
     if severity == mavlink.MAV_SEVERITY_ERROR:
@@ -229,7 +230,7 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
         if kind == "STATUSTEXT":
             text = _text(msg.text)
             recorder.set_time(clock.now, wall_time_s=wall)
-            recorder.log_event(text if src == vehicle else f"[system {src}] {text}", _severity_level(msg.severity))
+            recorder.log_event(text if src == vehicle else f"[system {src}] {text}", severity_level(msg.severity))
             counts["statustext"] += 1
             continue
         if kind == "NAMED_VALUE_FLOAT":

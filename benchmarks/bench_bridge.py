@@ -69,15 +69,18 @@ CONFIG = REPO / "configs" / "line.yaml"
 RESULTS = REPO / "benchmarks" / "results" / "bridge.json"
 NAV_TYPES = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "SIM_STATE", "GPS_GLOBAL_ORIGIN")
 TASKS = {
+    # one long episode (--steps): a line, and sinusoids along north of 10 m amplitude
     "line": ["path.task=line", "path.length_m=6000"],
     "sinusoid": ["path.task=sinusoid", "path.length_m=6000", "path.amplitude_m=10",
-                 "path.wavelength_m=120"],
-    # the default (paper-sized) sinusoid: tighter than the vehicle turns, so it turns all the time
+                 "path.wavelength_m=100"],  # configs/sinusoid.yaml's wave, crest radius 25 m
+    # lambda = 60 m: crest radius 9 m, tighter than the vehicle's 16 m at 20 deg rudder, so the
+    # vehicle is turning hard all the time (the worst case for the EKF's no-side-slip model)
     "sinusoid_60": ["path.task=sinusoid", "path.length_m=6000", "path.amplitude_m=10",
                     "path.wavelength_m=60"],
-    # `auv-sil follow` episodes (150 m paths, start 5-15 m off, the default sinusoid); --episodes
-    "line_follow": ["path.task=line"],
-    "sinusoid_follow": ["path.task=sinusoid"],
+    # `auv-sil follow` episodes (--episodes) as configs/line.yaml and configs/sinusoid.yaml set them
+    "line_follow": ["path.task=line", "path.length_m=150"],
+    "sinusoid_follow": ["path.task=sinusoid", "path.amplitude_m=10", "path.wavelength_m=100",
+                        "path.length_m=200", "episode.max_steps=2000"],
 }
 COMMON = ["safety.geofence_radius_m=100000", "safety.geofence_cross_track_m=1000"]
 START_OFFSET_M = 10.0

@@ -27,9 +27,10 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from auv_sil import feedback
+from auv_sil import feedback, signing
 from auv_sil.mav import connect, mavlink, read_messages
 from auv_sil.sections.trainer import TrainerConfig
+from auv_sil.signing import load_key
 from ground_station.status import Status, StatusAssembler
 
 log = logging.getLogger("ground_station")
@@ -124,6 +125,8 @@ class Station:
         self.ids = (self.cfg.station_system_id, self.cfg.station_component_id)
         self.conn = connect(connection, *self.ids)
         self.mav = self.conn.mav
+        if self.cfg.signing_key_file:
+            signing.sign(self.mav, load_key(self.cfg.signing_key_file, "trainer.signing_key_file"), link_id=3)
         self.assembler = StatusAssembler()
         self.latest: Status | None = None  # the newest status: what the trainer is looking at
         self.history: deque[Press] = deque(maxlen=self.cfg.press_history)

@@ -12,7 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from auv_sil import feedback
+from auv_sil import signing
 from auv_sil.mav import connect, mavlink, read_messages
+from auv_sil.signing import load_key
 from auv_sil.sections.trainer import TrainerConfig
 
 log = logging.getLogger("learner.station")
@@ -34,6 +36,8 @@ class StationLink:
         self.cfg = cfg
         self.conn = connect(endpoint, system_id, component_id)
         self.mav = self.conn.mav
+        if cfg.signing_key_file:
+            signing.sign(self.mav, load_key(cfg.signing_key_file, "trainer.signing_key_file"), link_id=2)
         self.log_file = open(feedback_log, "a", buffering=1)
         self.pending: list[HumanReward] = []
         self.verdict_times_ms: set[int] = set()  # steps the station has judged (lockstep sync)

@@ -111,11 +111,11 @@ def run_cli(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-def follow(sims: Sims, sim_clock: list[str], *args: str, episodes: int = 1) -> dict:
+def follow(sims: Sims, sim_clock: list[str], *args: str, episodes: int = 1, config=LINE) -> dict:
     """`auv-sil follow` against a fresh simulator; returns its JSON summary."""
     port = free_udp_port()
     sims.start(port, *sim_clock)
-    out = run_cli("follow", "--config", str(LINE), "--master", f"udpin:127.0.0.1:{port}",
+    out = run_cli("follow", "--config", str(config), "--master", f"udpin:127.0.0.1:{port}",
                   "--controller", "los-pid", "--episodes", str(episodes), *args)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -348,14 +348,11 @@ def test_bad_config_on_the_command_line_exits_2_naming_the_key(tmp_path, how, ke
 # ------------------------------------------------------------------ follow over the real link
 
 
-@pytest.mark.parametrize("task,args,max_mean_d,max_rms", [
-    ("line", [], 2.0, 4.0),
-    # A sinusoid the vehicle can turn with: crest radius lambda^2 / (4 pi^2 A) = 36 m (> 16 m at
-    # 20 deg rudder). The default lambda = 60 m needs 9.1 m, tighter than the vehicle can turn.
-    ("sinusoid", ["--set", "path.task=sinusoid", "--set", "path.wavelength_m=120"], 3.0, 4.5),
-], ids=["line", "sinusoid"])
-def test_follow_los_pid_in_lockstep(sims, task, args, max_mean_d, max_rms):
-    summary = follow(sims, ["--lockstep"], *args, episodes=2)
+@pytest.mark.parametrize("task,max_mean_d,max_rms", [("line", 2.0, 4.0), ("sinusoid", 3.0, 4.5)])
+def test_follow_los_pid_in_lockstep(sims, task, max_mean_d, max_rms):
+    """configs/line.yaml and configs/sinusoid.yaml (A 10 m, lambda 100 m), 2 episodes each,
+    starting 5-15 m off the path (the start transient is in the figures)."""
+    summary = follow(sims, ["--lockstep"], episodes=2, config=CONFIGS / f"{task}.yaml")
     assert summary["task"] == task and summary["lockstep"] is True
     assert [e["termination"] for e in summary["per_episode"]] == ["path_end", "path_end"]
     assert summary["mean_abs_d_m"] < max_mean_d, summary
@@ -363,23 +360,14 @@ def test_follow_los_pid_in_lockstep(sims, task, args, max_mean_d, max_rms):
     assert summary["refused_telemetry"] == {}
 
 
-@pytest.mark.parametrize("task,args", [
-    ("line", []),
-    ("sinusoid", ["--set", "path.task=sinusoid", "--set", "path.wavelength_m=120"]),
-], ids=["line", "sinusoid"])
-def test_follow_los_pid_in_real_time(sims, task, args):
-    """x10 real time, one short episode starting 3 m off the path."""
-    summary = follow(sims, ["--speed", "10"], *args, "--set", "path.length_m=60",
-                     "--set", "episode.start_offset_min_m=3", "--set", "episode.start_offset_max_m=3")
+@pytest.mark.parametrize("task", ["line", "sinusoid"])
+def test_follow_los_pid_in_real_time(sims, task):
+    """x10 real time, one short episode (60 m) starting 3 m off the path."""
+    summary = follow(sims, ["--speed", "10"], "--set", "path.length_m=60",
+                     "--set", "episode.start_offset_min_m=3", "--set", "episode.start_offset_max_m=3",
+                     config=CONFIGS / f"{task}.yaml")
     assert summary["task"] == task and summary["lockstep"] is False
     assert summary["per_episode"][0]["termination"] == "path_end", summary
     assert summary["mean_abs_d_m"] < 3.0, summary
     assert summary["rms_cross_track_m"] < 4.0, summary
 
-
-def test_follow_the_default_sinusoid_stays_in_the_corridor(sims):
-    """The paper-sized sinusoid (A = 10 m, lambda = 60 m) is tighter than the vehicle can turn at
-    20 deg rudder; LOS-PID still finishes it inside the corridor (measured mean |d| ~8 m)."""
-    summary = follow(sims, ["--lockstep"], "--set", "path.task=sinusoid")
-    assert summary["per_episode"][0]["termination"] == "path_end", summary
-    assert summary["mean_abs_d_m"] < 12.0, summary

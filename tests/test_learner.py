@@ -83,11 +83,11 @@ def test_a_corrupted_checkpoint_is_refused_and_the_run_directory_untouched(tmp_p
     run_dir = tmp_path / "run"
     summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir)))
     (run_dir / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
     done = learn(tmp_path, sim, "--episodes", "2", "--resume", str(run_dir))
     assert done.returncode == 2
     assert "checkpoint" in done.stderr and "Traceback" not in done.stderr
-    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
 
 
 class FakeStation(threading.Thread):

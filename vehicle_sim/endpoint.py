@@ -21,6 +21,8 @@ from auv_sil.config import Config
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import (MANUAL_CONTROL_INVALID, MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, PWM_IGNORE,
                          PWM_RELEASE, connect, encoder, mavlink, read_messages)
+from auv_sil import signing
+from auv_sil.signing import load_key
 from auv_sil.tlog import TlogWriter
 from vehicle_sim.telemetry import TelemetryBuilder, pwm_to_normalised
 from vehicle_sim.world import World
@@ -34,7 +36,7 @@ FAILED = mavlink.MAV_RESULT_FAILED
 
 # Counters that mean "someone sent us something we refused" (SYS_STATUS errors_count2).
 REFUSED_COUNTERS = ("foreign_sender", "out_of_range", "non_finite", "denied_command",
-                    "unsupported_command", "step_out_of_order", "wrong_target")
+                    "unsupported_command", "step_out_of_order", "wrong_target", "signing_refused")
 
 
 class VehicleEndpoint:
@@ -57,6 +59,11 @@ class VehicleEndpoint:
         self.next_due_us: dict[int, int] = {msg_id: 0 for msg_id in self.intervals_us}
         self.mav = encoder(sim.system_id, sim.component_id)
         self.links = [connect(c, sim.system_id, sim.component_id) for c in (outputs or sim.outputs)]
+        if sim.signing_key_file:
+            key = load_key(sim.signing_key_file, "sim.signing_key_file")
+            signing.sign(self.mav, key, link_id=0)
+            for link_id, link in enumerate(self.links):
+                signing.sign(link.mav, key, link_id, sign_outgoing=False)
         self.tlog = TlogWriter(sim.tlog or None)
         self.counters: collections.Counter[str] = collections.Counter()
         self.armed = False
@@ -421,6 +428,7 @@ class VehicleEndpoint:
     # ------------------------------------------------------------------ main loop
     def report_counters(self) -> None:
         """STATUSTEXT + log line when the bad-input counters changed since the last report."""
+        self._count_signing_refusals()
         refused = sum(self.counters[k] for k in REFUSED_COUNTERS)
         self.telemetry.error_counts = (self.counters["bad_datagram"] + self.counters["parser_error"],
                                        refused, self.counters["failsafe"], 0)
@@ -469,7 +477,13 @@ class VehicleEndpoint:
             self.close()
         return self.summary()
 
+    def _count_signing_refusals(self) -> None:
+        if self.sim.signing_key_file:
+            for key in ("signing_refused", "bad_signature"):
+                self.counters[key] = sum(signing.refusals(link.mav)[key] for link in self.links)
+
     def summary(self) -> dict[str, Any]:
+        self._count_signing_refusals()
         return {
             "command": "sim",
             "clock": self.sim.clock,

@@ -39,6 +39,9 @@ class LinkConfig:
     max_time_skew_s: float = 5.0
     """Telemetry stamped further than this ahead of the newest vehicle time is refused."""
 
+    signing_key_file: str = ""
+    """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
+
     def __post_init__(self) -> None:
         for key in ("system_id",):
             require(1 <= getattr(self, key) <= 255, key, "must be a MAVLink id in 1..255")

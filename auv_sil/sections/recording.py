@@ -31,7 +31,10 @@ class RecordingConfig:
     learner derives it from its run directory, `auv-sil up` passes that to the others); set it
     to make separately started processes (sim, learn, station) join one recording."""
     viewer_url: str = "rerun+http://127.0.0.1:9876/proxy"
-    """gRPC address of a viewer to stream to (`connect` in Recorder.open; `auv-sil up --viewer`)."""
+    """gRPC address of the viewer to stream to (Recorder.open's `connect=True`)."""
+    stream_to_viewer: bool = False
+    """Every Recorder also streams to `viewer_url` live (a launcher that spawned one viewer sets
+    this for all its processes, e.g. `auv-sil up --viewer`)."""
     viewer_memory_limit: str = "25%"
     """Memory cap of a viewer this program spawns (rerun `spawn(memory_limit=...)`): a share of
     RAM or a size like '2GB'. At the cap the viewer drops the oldest data (static data, e.g. the

@@ -52,6 +52,9 @@ class SimConfig:
     status_report_s: float = 10.0
     """Period of the STATUSTEXT that reports counters of refused/bad input (0: never)."""
 
+    signing_key_file: str = ""
+    """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
+
     def __post_init__(self) -> None:
         require(0 < self.speed_factor <= 1000, "speed_factor", f"must be in (0, 1000], got {self.speed_factor}")
         require(0.005 <= self.control_period_s <= 1.0, "control_period_s", f"must be in [0.005, 1] s, got {self.control_period_s}")

@@ -107,6 +107,9 @@ class TrainerConfig:
     press_history: int = 8
     """How many recent presses (and their acks) the station keeps and shows."""
 
+    signing_key_file: str = ""
+    """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
+
     def __post_init__(self) -> None:
         require(1 <= self.station_system_id <= 255, "station_system_id", "must be in 1..255")
         require(0 <= self.station_component_id <= 255, "station_component_id", "must be in 0..255")
