@@ -179,6 +179,8 @@ def _up_parser(sub: Any) -> None:
     p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
     p.add_argument("--gcs-port", type=int, default=14550, help="UDP port a second ground station listens on")
+    p.add_argument("--save", metavar="FILE.rrd", help="write the run's rerun recording (all three processes) here")
+    p.add_argument("--viewer", action="store_true", help="spawn a rerun viewer and stream the run to it live")
     p.add_argument("--ports", metavar="L,S", help="UDP ports for the learner's vehicle and station links (default: free ones)")
     p.set_defaults(run=run_up)
 
@@ -203,8 +205,15 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
         except ValueError:
             raise BadInput(f"--ports must be two port numbers L,S, got {args.ports!r}") from None
         ports = (learner_port, station_port)
+    recording_args = []
+    if args.viewer:
+        from auv_sil.recording import spawn_viewer
+
+        spawn_viewer(config.recording)
+        recording_args = ["--set", "recording.stream_to_viewer=true"]
     return up(args.config, args.overrides, args.agent, args.trainer, args.episodes, lockstep,
-              args.speed, run_dir, args.gcs_port, resume=args.resume, ports=ports)
+              args.speed, run_dir, args.gcs_port, resume=args.resume, ports=ports,
+              save=Path(args.save) if args.save else None, recording_args=recording_args)
 
 
 def _netem_parser(sub: Any) -> None:

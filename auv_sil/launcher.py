@@ -128,12 +128,14 @@ def last_json(text: str) -> dict[str, Any] | None:
 def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: str, episodes: int,
            lockstep: bool, speed: float | None, run_dir: Path, gcs_port: int = 14550,
            recording_args: list[str] | None = None, resume: bool = False,
-           ports: tuple[int, int] | None = None) -> dict[str, Any]:
+           ports: tuple[int, int] | None = None, save: Path | None = None) -> dict[str, Any]:
     # The children bind seconds after we pick (imports), so concurrent `up`s must be handed
     # distinct ports by their parent (experiment does); alone, free ports are fine.
     learner_port, station_port = ports or (free_udp_port(), free_udp_port())
+    from auv_sil.recording import recording_id_for
+
     common = (["--config", config_path] if config_path else []) + [a for o in overrides for a in ("--set", o)]
-    rec = recording_args or []
+    rec = ["--set", f"recording.recording_id={recording_id_for(run_dir)}", *(recording_args or [])]
     stack = Stack(run_dir)
     interrupted = False
 
@@ -151,10 +153,10 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
         print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
               f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
         learner = stack.start("learner", [
-            "learn", *common, "--agent", agent, "--episodes", str(episodes),
+            "learn", *common, *rec, "--agent", agent, "--episodes", str(episodes),
             *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
             "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
-            "--set", f"trainer.kind={trainer}", *rec])
+            "--set", f"trainer.kind={trainer}"])
         stack.wait_healthy(learner, "link up")
         station = None
         if trainer != "none":
@@ -172,7 +174,14 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
         for s, handler in previous.items():
             signal.signal(s, handler)
     learner_summary = last_json(learner.log_text())
+    recording = None
+    parts = sorted(run_dir.glob("recording.*.rrd"))
+    if save is not None and parts:
+        from auv_sil.recording import merge_parts
+
+        recording = str(merge_parts(parts, save))
     return {
+        "recording": recording or [str(p) for p in parts],
         "command": "up", "agent": agent, "trainer": trainer, "run_dir": str(run_dir),
         "interrupted": interrupted, "wall_time_s": round(time.monotonic() - started, 2),
         "learner": learner_summary,

@@ -30,6 +30,7 @@ import torch
 
 from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
+from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, start_pose, termination
@@ -104,6 +105,10 @@ class Learner:
         else:
             dump_config(config, run_dir / "config.yaml")
         self.bridge = Bridge(config, master, str(run_dir / "learner.tlog"))
+        self.recorder = Recorder.open(config.recording, recording_id_for(run_dir), "learner",
+                                      save_path=part_path(run_dir, "learner"), name=run_dir.name,
+                                      control_period_s=config.link.control_period_s)
+        self.recorder.log_path(self.bridge.path)
         self.station = None
         if config.trainer.kind != "none":
             self.station = StationLink(config.trainer, station or config.trainer.learner_endpoint,
@@ -123,6 +128,7 @@ class Learner:
             "start_rng": self.start_rng.bit_generator.state,
             "state_dim": self.agent.state_dim, "kind": self.config.agent.kind})
         log.info("checkpoint written after episode %d", self.episode)
+        self.recorder.log_event(f"checkpoint after episode {self.episode}")
 
     def _restore(self, payload: dict[str, Any]) -> None:
         if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
@@ -144,6 +150,8 @@ class Learner:
         rows = []
         try:
             self.bridge.connect()
+            self.recorder.log_event(f"learner {self.config.agent.kind} connected "
+                                    f"({'lockstep' if self.bridge.lockstep else 'real time'})")
             if self.station is not None and not self.station.wait_heard(self.config.trainer.connect_timeout_s):
                 log.warning("no ground station heard within %gs: training without it",
                             self.config.trainer.connect_timeout_s)
@@ -154,6 +162,8 @@ class Learner:
                 self.episode += 1
                 self.metrics.writerow(row)
                 rows.append(row)
+                self.recorder.log_episode_end(row["episode"], row["mean_abs_d_m"], env_return=row["env_return"],
+                                              steps=row["steps"], termination=row["termination"])
                 log.info("episode %d/%d: %d steps (%s), mean|d| %.2f m, eps %.2f, %.0f steps/s",
                          row["episode"], episodes, row["steps"], row["termination"],
                          row["mean_abs_d_m"], row["epsilon"], row["steps_per_s"])
@@ -232,6 +242,9 @@ class Learner:
         obs = self.bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
         self.credit.clear()  # the clock jumps on reset: no credit across episodes
         epsilon = self.agent.epsilon_for_episode(episode - 1)
+        epoch_s = self.bridge.intake.epoch_ms / 1000.0  # the recording's sim_time is the vehicle clock
+        self.recorder.set_time(epoch_s + obs.time_s, self.agent.steps, episode)
+        self.recorder.log_event(f"episode {episode} starts, epsilon {epsilon:.2f}")
         stats, steps, reason, t0 = EpisodeStats(), 0, None, time.monotonic()
         track = [] if episode in cfg.episode.record_trajectories else None
         while reason is None:
@@ -250,6 +263,8 @@ class Learner:
             loss = self.agent.update_if_due()
             if loss is not None:
                 stats.losses.append(loss)
+            self.recorder.log_step(self.agent.steps, episode, epoch_s + next_obs.time_s, next_obs, rudder,
+                                   next_obs.reward, epsilon, loss)
             stats.abs_d.append(abs(next_obs.d))
             stats.env_return += next_obs.reward
             if next_obs.truth_cross_track is not None:
@@ -259,6 +274,7 @@ class Learner:
             obs = next_obs
         if reason == "geofence":
             self.bridge.stop_control(obs.breach or "geofence")
+            self.recorder.log_event(f"geofence: {obs.breach or 'geofence'}, control handed back", "ERROR")
         if track is not None:
             _write_track(self.run_dir / "trajectories" / f"episode_{episode:04d}.csv", track)
         wall = time.monotonic() - t0
@@ -299,12 +315,17 @@ class Learner:
             code = {"too_old": feedback.REFUSED_TOO_OLD, "no_step": feedback.REFUSED_NO_STEP}.get(credit.reason)
             if code is not None:
                 station.resolve(reward_msg, code, [], step, episode)
+                self.recorder.log_event(f"human reward {reward_msg.value:+.1f} refused: {credit.reason}", "WARN",
+                                        time_s=reward_msg.stamp_ms / 1000.0)
                 continue
             apply_human_reward(self.agent.replay, credit, reward_msg.value)
             stats.human_count += 1
             stats.human_sum += reward_msg.value
             first_tid = credit.assignments[0][0]
             station.resolve(reward_msg, int(first_tid), list(credit.assignments), step, episode)
+            self.recorder.log_human_reward(reward_msg.value, reward_msg.stamp_ms / 1000.0, step=step, episode=episode,
+                                           position=(obs.estimate.north, obs.estimate.east),
+                                           note=f"credited to transition {first_tid}")
         station.pending = keep
 
     def _wait_while_paused(self) -> None:
@@ -319,6 +340,7 @@ class Learner:
         self.stop_requested = True
 
     def close(self) -> None:
+        self.recorder.close()
         self.metrics_file.close()
         if self.station is not None:
             self.station.close()

@@ -292,10 +292,9 @@ def test_killing_the_vehicle_is_reported_as_link_loss_and_recovery(sims, bridges
     assert sum("link up" in e for e in link.stats.events) == 2, link.stats.events
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (reported): after the vehicle restarts, its clock starts "
-                   "again at 0 but TelemetryIntake keeps the old newest time, so every message is "
-                   "stale and observations stop advancing")
 def test_a_restarted_vehicle_gives_live_observations_after_reconnect(sims, bridges):
+    """The vehicle restarts (its clock starts again at 0) within the heartbeat timeout, so the
+    link never drops; connect() again and the observations are live (not stale, not frozen)."""
     port = free_udp_port()
     sim = sims.start(port, "--lockstep")
     bridge = bridges(port)

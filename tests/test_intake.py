@@ -189,14 +189,15 @@ def test_far_future_timestamps_are_refused(bad):
     attitude(2_000, 1.0, 0.3),
     global_position(3_000, -400.0, 200.0),
 ], ids=["attitude_8s_old", "position_7s_old"])
-def test_stale_timestamps_are_rejected_by_the_ekf(bad):
-    """Older than the EKF's out-of-order window (max_lag_s = 2 s): counted stale, no effect."""
+def test_stale_timestamps_are_refused(bad):
+    """Older than the EKF's out-of-order window (max_lag_s = 2 s): refused by the intake (an
+    ATTITUDE from the past: the clock went back) or counted stale by the EKF; no effect."""
     a, b = pair()
     a.feed(bad)
     assert a.vehicle_time_s == pytest.approx(9.9)
     kinds = ("heading", "yaw_rate") if bad.get_type() == "ATTITUDE" else ("velocity", "position")
-    for kind in kinds:
-        assert a.ekf.counters[f"{kind}_stale"] == b.ekf.counters[f"{kind}_stale"] + 1
+    stale = [a.ekf.counters[f"{kind}_stale"] - b.ekf.counters[f"{kind}_stale"] for kind in kinds]
+    assert stale == [1, 1] or (stale == [0, 0] and sum(a.refused.values()) == 1), (stale, a.refused)
     assert same_estimate(a, b, 9.9)
     continue_both(a, b)
     assert same_estimate(a, b, b.vehicle_time_s)

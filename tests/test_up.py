@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+from rerun.chunk import RrdReader
+
 from conftest import CONFIGS
 
 
@@ -18,7 +20,8 @@ def up(tmp_path, *args: str, timeout: float = 240) -> subprocess.CompletedProces
 
 def test_up_trains_dqnhe_with_the_simulated_trainer_over_three_processes(tmp_path):
     run_dir = tmp_path / "run"
-    done = up(tmp_path, "--agent", "dqnhe", "--trainer", "simulated", "--episodes", "2", "--run-dir", str(run_dir))
+    done = up(tmp_path, "--agent", "dqnhe", "--trainer", "simulated", "--episodes", "2", "--run-dir", str(run_dir),
+              "--save", str(tmp_path / "run.rrd"))
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["command"] == "up" and summary["learner"]["episodes_done"] == 2
@@ -32,6 +35,13 @@ def test_up_trains_dqnhe_with_the_simulated_trainer_over_three_processes(tmp_pat
     for name in ("sim", "learner", "station"):
         assert (run_dir / "logs" / f"{name}.log").exists()
     assert "udpin:127.0.0.1:14598" in done.stderr  # the second-GCS endpoint is announced
+    # one recording, written by the learner and the simulator, merged into the saved file
+    (store,) = RrdReader(tmp_path / "run.rrd").recordings()
+    entities = {chunk.entity_path for chunk in RrdReader(tmp_path / "run.rrd").stream()}
+    for entity in ("/world/path", "/world/auv/truth", "/world/auv/estimate", "/plots/d",
+                   "/events/learner", "/events/sim"):
+        assert entity in entities, sorted(entities)
+    assert summary["recording"] == str(tmp_path / "run.rrd")
 
 
 def test_up_names_the_process_that_failed(tmp_path):

@@ -65,6 +65,7 @@ class VehicleEndpoint:
             for link_id, link in enumerate(self.links):
                 signing.sign(link.mav, key, link_id, sign_outgoing=False)
         self.tlog = TlogWriter(sim.tlog or None)
+        self.recorder = self._open_recorder(config)
         self.counters: collections.Counter[str] = collections.Counter()
         self.armed = False
         self.failsafe = False
@@ -88,8 +89,23 @@ class VehicleEndpoint:
         if self._capturing:
             self.frame_cache.append(frame)
 
+    def _open_recorder(self, config: Config):
+        """The sim's part of the run's rerun recording (events), when a recording id is set."""
+        if not config.recording.recording_id:
+            return None
+        from pathlib import Path
+
+        from auv_sil.recording import Recorder, part_path
+
+        directory = Path(self.sim.tlog).parent if self.sim.tlog else Path(".")
+        return Recorder.open(config.recording, None, "sim", save_path=part_path(directory, "sim"))
+
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         log.info("STATUSTEXT: %s", text)
+        if self.recorder is not None:
+            from auv_sil.replay import severity_level
+
+            self.recorder.log_event(text, severity_level(severity), time_s=self.world.time_s)
         self.emit(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))
 
     def ack(self, command: int, result: int, msg: Any, result_param2: int = 0) -> None:
@@ -495,6 +511,8 @@ class VehicleEndpoint:
 
     def close(self) -> None:
         self.tlog.close()
+        if self.recorder is not None:
+            self.recorder.close()
         for link in self.links:
             try:
                 link.close()
