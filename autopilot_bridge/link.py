@@ -7,20 +7,29 @@ acknowledgement and retry, detects link loss and recovery, and drives the simula
 the step it asks for and is resent until its COMMAND_ACK names that step.
 
 Exactly-once stepping is not enough for a run to be reproducible over a faulty link: the step's
-telemetry must arrive complete, once, and in the order it was sent, or the estimator sees another
-history. `step` therefore holds the vehicle's frames while it waits and accounts for them by their
-MAVLink sequence numbers. The simulator packs a step's telemetry as a contiguous run of sequence
-numbers immediately before that step's first COMMAND_ACK, and a repeated SIM_STEP for the same
-step re-sends those frames byte for byte (same sequence numbers) followed by a new ack. So the
-link asks for repeats until every sequence number between the last frame it had before the
-request and the ack has arrived, walking down from the ack and stopping at the first HEARTBEAT or
-COMMAND_ACK (frames never sent inside a step). A missing number there may also be a frame sent
-outside the step (a lost heartbeat, a lost first ack); it is presumed to be one once
-`SETTLE_REPLAYS` repeats have come back without it (at a loss rate q the chance that it was
-telemetry after all is q ** (SETTLE_REPLAYS + 1)). Then the frames go to the listeners in
-sequence order, each once; duplicates and frames older than the last step are dropped
-(`LinkStats.duplicates`, `stale`). Resends use an adaptive timeout (smoothed round-trip time,
-Karn's rule) capped at `link.step_timeout_s`.
+telemetry must also arrive complete, once, and in the order it was sent, or the estimator sees
+another history. When the vehicle numbers its MAVLink frames (detected from the first frames),
+`step` holds the vehicle's frames while it waits and accounts for them by sequence number:
+
+- The simulator packs a step's telemetry as a contiguous run of sequence numbers right below the
+  step's first COMMAND_ACK; a repeated SIM_STEP for that step re-sends those frames byte for byte
+  (same sequence numbers) and a new ack. The run never holds a HEARTBEAT, COMMAND_ACK or
+  MESSAGE_INTERVAL, so it starts above the highest such frame below the lowest telemetry received
+  and ends below the lowest ack: every number in between must arrive, or the step is repeated.
+- After the first gap the link "fences" each step: one datagram [GET_MESSAGE_INTERVAL, SIM_STEP,
+  GET_MESSAGE_INTERVAL]. The vehicle handles a datagram's frames in order, so the answers to the
+  fences (an ack and a MESSAGE_INTERVAL each) sit right below and right above the step's frames
+  and its first ack, which pins both ends even when the first ack or a heartbeat just before the
+  step was lost.
+- A missing number that may lie outside the run (both fence answers lost) is presumed to be a
+  non-telemetry frame once `SETTLE_REPLAYS` repeats came back without it: at a loss rate q the
+  chance that it was telemetry after all is q ** (SETTLE_REPLAYS + 1).
+- Then the listeners get the held frames in sequence order, each once; duplicates and frames
+  older than the step are dropped (`LinkStats.duplicates`, `stale`). Resends use an adaptive
+  timeout (smoothed round-trip time, Karn's rule), at most `link.step_timeout_s`.
+
+A vehicle that sends every frame with the same sequence number gets the plain protocol: the step
+is done when its ack arrives (a warning says so).
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, connect, mavlink, read_messages
+from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, connect, mavlink, pack, read_messages
 from auv_sil.sections.link import LinkConfig
 from auv_sil import signing
 from auv_sil.signing import load_key
@@ -99,8 +108,7 @@ class VehicleLink:
 
     # ----------------------------------------------------------------- I/O
     def send(self, msg: Any) -> None:
-        frame = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256  # pack() does not count; MAVLink.send() would
+        frame = pack(self.mav, msg)
         self.conn.write(frame)
         self.tlog.write(frame)
 
@@ -363,11 +371,14 @@ class VehicleLink:
             self.tlog.write(frame)
 
     def _step_unchecked(self, target: int, request: Any) -> list[Any]:
-        """The step of a vehicle that does not number its frames: done when the ack names it."""
+        """The step of a vehicle that does not number its frames: done when the ack names it.
+
+        Its frames cannot be de-duplicated, so resends keep the fixed `link.step_timeout_s`
+        (a spurious resend would hand the listeners the step's frames twice)."""
         sent_at = time.monotonic()
         self.send(request)
-        sends = 1
-        deadline = sent_at + self._rto()
+        timeout = self.cfg.step_timeout_s
+        deadline = sent_at + timeout
         give_up = sent_at + self.cfg.heartbeat_timeout_s * 10
         received: list[Any] = []
         while True:
@@ -377,13 +388,10 @@ class VehicleLink:
                     raise LinkError(f"lockstep: no answer to SIM_STEP {target}")
                 self.stats.step_resends += 1
                 self.send(request)
-                sends += 1
-                deadline = now + self._rto()
+                deadline = now + timeout
             for msg in self.poll(deadline - now):
                 if msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_SIM_STEP:
                     if msg.result == mavlink.MAV_RESULT_ACCEPTED and msg.result_param2 == target:
-                        if sends == 1:
-                            self._note_rtt(time.monotonic() - sent_at)
                         self.frame = target
                         return received
                     if msg.result == mavlink.MAV_RESULT_DENIED and msg.result_param2 not in (target, target - 1):

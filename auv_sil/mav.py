@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK_DIALECT", "common")  # standard messages only (no custom dialect)
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -37,7 +38,15 @@ PWM_RELEASE = 0  # RC_CHANNELS_OVERRIDE: hand the channel back to the RC receive
 MANUAL_CONTROL_INVALID = 0x7FFF  # MANUAL_CONTROL: axis not used
 
 __all__ = ["mavutil", "mavlink", "MAV_CMD_SIM_STEP", "MAV_CMD_SIM_RESET", "PWM_IGNORE",
-           "PWM_RELEASE", "MANUAL_CONTROL_INVALID", "encoder", "connect"]
+           "PWM_RELEASE", "MANUAL_CONTROL_INVALID", "encoder", "connect", "pack", "read_messages"]
+
+
+def pack(mav: mavlink.MAVLink, msg) -> bytes:
+    """Encode one message and advance the sender's sequence number (pymavlink's pack() alone
+    does not: every frame would carry sequence 0, breaking loss statistics downstream)."""
+    frame = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return frame
 
 
 def encoder(system_id: int, component_id: int) -> mavlink.MAVLink:

@@ -84,6 +84,29 @@ def base_overrides(seed: int) -> list[str]:
 
 
 # --------------------------------------------------------------------------- workers (child processes)
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class CpuMeter:
+    """CPU time of this process (all threads) and of the simulator over a timed block."""
+
+    def __init__(self, sim_pid: int):
+        self.sim_pid = sim_pid
+
+    def start(self) -> None:
+        self.own0, self.sim0 = time.process_time(), proc_cpu_s(self.sim_pid)
+
+    def stop(self) -> None:
+        self.own, self.sim = time.process_time() - self.own0, proc_cpu_s(self.sim_pid) - self.sim0
+
+    def per_step(self, steps: int) -> dict:
+        return {"cpu_us_per_step_learner": round(self.own / steps * 1e6, 1),
+                "cpu_us_per_step_sim": round(self.sim / steps * 1e6, 1)}
+
+
 def pin(enabled: bool, *pids: int) -> None:
     """Pin this process and the given ones (its simulator) to one core: lockstep wake-ups stay local."""
     if enabled:
@@ -125,6 +148,8 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
         learner.bridge.connect()
         episode = 0
         rows = []
+        cpu = CpuMeter(sim.pid)
+        cpu.start()
         t0 = time.perf_counter()
         if prof:
             prof.enable()
@@ -135,6 +160,7 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
         if prof:
             prof.disable()
         t1 = time.perf_counter()
+        cpu.stop()
     finally:
         learner.close()
         if sim.poll() is None:
@@ -150,7 +176,7 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
     side = "ours" if train else "loop_no_update"
     return {"side": side if tlog else side + "_no_tlog", "steps": done, "pinned": pinned, "episodes": episode,
             "updates": agent.updates, "wall_s": t1 - t0, "steps_per_s": done / (t1 - t0),
-            "train_steps_per_s": (done - LEARNING_STARTS) / (t1 - marks["train"]),
+            "train_steps_per_s": (done - LEARNING_STARTS) / (t1 - marks["train"]), **cpu.per_step(done),
             "terminations": [r["termination"] for r in rows],
             "preset": config.agent.preset, "double_dqn": agent.cfg.double_dqn, "loss": agent.cfg.loss}
 
@@ -165,6 +191,8 @@ def worker_env_only(steps: int, seed: int, overrides: list[str], pinned: bool = 
     episodes = 0
     try:
         env.reset(seed=seed)
+        cpu = CpuMeter(env.sim_pid)
+        cpu.start()
         t0 = time.perf_counter()
         for i in range(steps):
             if i == LEARNING_STARTS:
@@ -174,10 +202,12 @@ def worker_env_only(steps: int, seed: int, overrides: list[str], pinned: bool = 
                 episodes += 1
                 env.reset()
         t1 = time.perf_counter()
+        cpu.stop()
     finally:
         env.close()
     return {"side": "env_only", "steps": steps, "episodes": episodes, "wall_s": t1 - t0, "pinned": pinned,
-            "steps_per_s": steps / (t1 - t0), "train_steps_per_s": (steps - LEARNING_STARTS) / (t1 - t_train)}
+            "steps_per_s": steps / (t1 - t0), "train_steps_per_s": (steps - LEARNING_STARTS) / (t1 - t_train),
+            **cpu.per_step(steps)}
 
 
 def worker_sb3(steps: int, seed: int, overrides: list[str], profile: str | None, pinned: bool = False) -> dict:
@@ -206,6 +236,8 @@ def worker_sb3(steps: int, seed: int, overrides: list[str], profile: str | None,
                     exploration_initial_eps=1.0, exploration_final_eps=0.05, max_grad_norm=10,
                     seed=seed, device="cpu", verbose=0)
         prof = cProfile.Profile() if profile else None
+        cpu = CpuMeter(env.sim_pid)
+        cpu.start()
         t0 = time.perf_counter()
         if prof:
             prof.enable()
@@ -213,6 +245,7 @@ def worker_sb3(steps: int, seed: int, overrides: list[str], profile: str | None,
         if prof:
             prof.disable()
         t1 = time.perf_counter()
+        cpu.stop()
         episodes = model._episode_num
     finally:
         env.close()
@@ -220,7 +253,7 @@ def worker_sb3(steps: int, seed: int, overrides: list[str], profile: str | None,
         prof.dump_stats(profile)
     return {"side": "sb3", "steps": steps, "episodes": episodes, "wall_s": t1 - t0, "pinned": pinned,
             "steps_per_s": steps / (t1 - t0), "train_steps_per_s": (steps - LEARNING_STARTS) / (t1 - marks["train"]),
-            "torch_threads": torch.get_num_threads()}
+            **cpu.per_step(steps), "torch_threads": torch.get_num_threads()}
 
 
 def run_worker(side: str, steps: int, seed: int, overrides: list[str], profile: str | None = None,
@@ -347,9 +380,12 @@ def main() -> int:
             res = run_worker(side, args.steps, args.seed + r, args.overrides, pinned=args.pin)
             runs[side].append(res)
             print(f"repeat {r + 1}/{args.repeats} {side:13s} {res['steps_per_s']:7.1f} steps/s "
-                  f"(training phase {res['train_steps_per_s']:7.1f}), {res['episodes']} episodes",
+                  f"(training phase {res['train_steps_per_s']:7.1f}), {res['episodes']} episodes, CPU/step "
+                  f"learner {res['cpu_us_per_step_learner']:.0f} us + sim {res['cpu_us_per_step_sim']:.0f} us",
                   file=sys.stderr, flush=True)
     summary = {s: {"steps_per_s": median_of(v, "steps_per_s"), "train_steps_per_s": median_of(v, "train_steps_per_s"),
+                   "cpu_us_per_step_learner": median_of(v, "cpu_us_per_step_learner"),
+                   "cpu_us_per_step_sim": median_of(v, "cpu_us_per_step_sim"),
                    "all_steps_per_s": [round(x["steps_per_s"], 1) for x in v],
                    "all_train_steps_per_s": [round(x["train_steps_per_s"], 1) for x in v]}
                for s, v in runs.items()}

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from auv_sil import feedback, signing
-from auv_sil.mav import connect, mavlink, read_messages
+from auv_sil.mav import connect, mavlink, pack, read_messages
 from auv_sil.sections.trainer import TrainerConfig
 from auv_sil.signing import load_key
 from ground_station.status import Status, StatusAssembler
@@ -359,6 +359,6 @@ class Station:
 
     def _send(self, msg: Any) -> None:
         try:
-            self.conn.write(msg.pack(self.mav))
+            self.conn.write(pack(self.mav, msg))
         except OSError as err:  # nobody listening, network down: the link state shows it
             log.debug("send failed: %s", err)

@@ -67,7 +67,7 @@ def config_file(task: str) -> Path:
 def job_command(job: Job, run_dir: Path, eval_every: int, resume: bool) -> list[str]:
     trainer = "none" if job.agent == "dqne" else "simulated"
     sets = [f"agent.seed={job.seed}", f"episode.seed={job.seed}", f"episode.eval_every={eval_every}",
-            "episode.checkpoint_every=5",
+            "episode.checkpoint_every=5", "recording.enabled=false",  # ~60 MB of .rrd per run otherwise
             f"episode.record_trajectories=[{','.join(str(e) for e in TRAJECTORY_EPISODES.get(job.task, ()))}]",
             *job.overrides]
     from auv_sil.launcher import free_udp_port  # unique within this sweep: jobs run concurrently

@@ -13,7 +13,7 @@ from typing import Any
 
 from auv_sil import feedback
 from auv_sil import signing
-from auv_sil.mav import connect, mavlink, read_messages
+from auv_sil.mav import connect, mavlink, pack, read_messages
 from auv_sil.signing import load_key
 from auv_sil.sections.trainer import TrainerConfig
 
@@ -49,7 +49,7 @@ class StationLink:
         self._next_heartbeat = 0.0
 
     def send(self, msg: Any) -> None:
-        self.conn.write(msg.pack(self.mav))
+        self.conn.write(pack(self.mav, msg))
 
     def poll(self, timeout_s: float = 0.0) -> None:
         now = time.monotonic()

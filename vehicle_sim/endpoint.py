@@ -20,7 +20,7 @@ from typing import Any
 from auv_sil.config import Config
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import (MANUAL_CONTROL_INVALID, MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, PWM_IGNORE,
-                         PWM_RELEASE, connect, encoder, mavlink, read_messages)
+                         PWM_RELEASE, connect, encoder, mavlink, pack, read_messages)
 from auv_sil import signing
 from auv_sil.signing import load_key
 from auv_sil.tlog import TlogWriter
@@ -82,7 +82,7 @@ class VehicleEndpoint:
         """Pack once, send on every link, log to the tlog, and keep for a lockstep resend."""
         if msg is None:
             return
-        frame = msg.pack(self.mav)
+        frame = pack(self.mav, msg)
         for link in self.links:
             link.write(frame)
         self.tlog.write(frame)
@@ -271,7 +271,8 @@ class VehicleEndpoint:
             return
         controlling = command not in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                       mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                      mavlink.MAV_CMD_GET_MESSAGE_INTERVAL)
+                                      mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+                                      mavlink.MAV_CMD_GET_HOME_POSITION)
         if controlling and not self._from_controller(msg):
             self.ack(command, DENIED, msg)
             return
@@ -350,7 +351,8 @@ class VehicleEndpoint:
                 for link in self.links:
                     link.write(datagram)
         else:
-            self.counters["step_out_of_order"] += 1
+            if frame >= 0:  # frame -1 is the documented "which step are you at?" query
+                self.counters["step_out_of_order"] += 1
             self.ack(msg.command, DENIED, msg, self.world.step_count)
             return
         self.ack(msg.command, ACCEPTED, msg, self.world.step_count)
@@ -414,6 +416,11 @@ class VehicleEndpoint:
         self.ack(msg.command, ACCEPTED, msg)
         self.emit(mavlink.MAVLink_message_interval_message(msg_id, self.intervals_us[msg_id] or -1))
 
+    def cmd_get_home_position(self, msg: Any, p: list[float]) -> None:
+        """MAV_CMD_GET_HOME_POSITION (deprecated, but MAVProxy sends it every 2 s): as ArduPilot."""
+        self.ack(msg.command, ACCEPTED, msg)
+        self.emit(self.telemetry.home_position())
+
     def cmd_request_message(self, msg: Any, p: list[float]) -> None:
         msg_id = int(p[0]) if math.isfinite(p[0]) else -1
         builder = self.telemetry.builders.get(msg_id)
@@ -439,6 +446,7 @@ class VehicleEndpoint:
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: cmd_set_message_interval,
         mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: cmd_get_message_interval,
         mavlink.MAV_CMD_REQUEST_MESSAGE: cmd_request_message,
+        mavlink.MAV_CMD_GET_HOME_POSITION: cmd_get_home_position,
     }
 
     # ------------------------------------------------------------------ main loop

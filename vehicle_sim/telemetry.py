@@ -44,6 +44,7 @@ class TelemetryBuilder:
         self.world, self.sim, self.origin = world, sim, origin
         self.last_fix = None  # the latest PositionFix, kept between fixes
         self.last_fix_velocity = (0.0, 0.0)
+        self.last_fix_heading = 0.0  # heading measured with the fix: one message, one time
         self.builders: dict[int, Callable[[], object]] = {
             mavlink.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
@@ -76,6 +77,7 @@ class TelemetryBuilder:
         if m.position_fix is not None:
             self.last_fix = m.position_fix
             self.last_fix_velocity = m.velocity_ned
+            self.last_fix_heading = m.heading
 
     def _time_boot_ms(self) -> int:
         return round(self.world.time_s * 1000)
@@ -94,7 +96,7 @@ class TelemetryBuilder:
         return mavlink.MAVLink_global_position_int_message(
             round(fix.time_s * 1000), lat, lon, round((self.origin.alt_m - depth) * 1000),
             round(-depth * 1000), round(vn * 100), round(ve * 100), 0,
-            _cdeg(self.world.last.measurement.heading),
+            _cdeg(self.last_fix_heading),
         )
 
     def local_position_ned(self):

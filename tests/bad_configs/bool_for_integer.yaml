@@ -1,0 +1,3 @@
+# expect: episode.max_steps
+episode:
+  max_steps: true

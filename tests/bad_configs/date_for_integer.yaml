@@ -1,0 +1,3 @@
+# expect: agent.seed
+agent:
+  seed: 2024-01-01

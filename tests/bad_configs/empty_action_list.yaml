@@ -1,0 +1,3 @@
+# expect: agent.rudder_actions_deg
+agent:
+  rudder_actions_deg: []

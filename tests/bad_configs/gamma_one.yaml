@@ -1,0 +1,3 @@
+# expect: agent.gamma
+agent:
+  gamma: 1.0

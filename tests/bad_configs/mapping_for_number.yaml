@@ -1,0 +1,3 @@
+# expect: current.speed
+current:
+  speed: {value: 0.2, unit: m/s}

@@ -1,0 +1,3 @@
+# expect: link.system_id
+link:
+  system_id: 300

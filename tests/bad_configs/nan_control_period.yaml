@@ -1,0 +1,3 @@
+# expect: sim.control_period_s
+sim:
+  control_period_s: .nan

@@ -1,0 +1,3 @@
+# expect: current.speed
+current:
+  speed: -0.2

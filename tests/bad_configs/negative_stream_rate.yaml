@@ -1,0 +1,3 @@
+# expect: sim.attitude_hz
+sim:
+  attitude_hz: -10

@@ -1,0 +1,3 @@
+# expect: link.master
+link:
+  master: 14540

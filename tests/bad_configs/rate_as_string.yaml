@@ -1,0 +1,3 @@
+# expect: link.attitude_hz
+link:
+  attitude_hz: "10 Hz"

@@ -1,0 +1,3 @@
+# expect: vehicle.rudder_limit_deg
+vehicle:
+  rudder_limit_deg: 0

@@ -1,0 +1,2 @@
+# expect: sim
+sim: 10

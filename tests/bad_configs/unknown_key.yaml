@@ -1,0 +1,3 @@
+# expect: vehicle.rudder_limt_deg (a typo of rudder_limit_deg)
+vehicle:
+  rudder_limt_deg: 20

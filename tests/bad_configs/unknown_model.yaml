@@ -1,0 +1,3 @@
+# expect: vehicle.model
+vehicle:
+  model: remus

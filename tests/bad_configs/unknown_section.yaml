@@ -1,0 +1,3 @@
+# expect: vehicles
+vehicles:
+  rudder_limit_deg: 20

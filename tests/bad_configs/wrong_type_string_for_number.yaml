@@ -1,0 +1,3 @@
+# expect: vehicle.cruise_speed
+vehicle:
+  cruise_speed: fast

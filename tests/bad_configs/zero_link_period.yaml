@@ -1,0 +1,3 @@
+# expect: link.control_period_s
+link:
+  control_period_s: 0

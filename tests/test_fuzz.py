@@ -1,0 +1,338 @@
+"""Fuzzing: random and mutated datagrams into every UDP endpoint, and property tests of the two
+parsers everything else trusts (the config loader and `auv_sil.mav.read_messages`).
+
+The endpoints must not crash or hang, must count every bad frame they parse (the simulator:
+counters / SYS_STATUS errors_count1) and must answer every command addressed to them (COMMAND_ACK).
+The datagram generator is tests/fuzz_frames.py; benchmarks/fuzz_endpoints.py runs the same fuzz
+at 1e5 datagrams. Known defects are pinned by xfail tests below, each naming the code at fault.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from auv_sil.config import ConfigError, load_config
+from auv_sil.mav import encoder, mavlink
+from auv_sil.sections import SECTIONS
+from conftest import CONFIGS, free_udp_port
+from fuzz_frames import CLASSES, FrameFuzzer, ReferenceConn, SimFuzz, reference_parse
+
+FUZZ_COUNT = 5000
+
+
+# --------------------------------------------------------------------------- the simulator
+def test_simulator_survives_fuzz_counts_every_bad_frame_and_acks_every_command(tmp_path):
+    report = SimFuzz(tmp_path).run(FrameFuzzer(seed=20261212), FUZZ_COUNT)
+    assert report["still_answering"], report
+    assert report["exit_code"] == 0 and not report["traceback"], report["stderr_tail"]
+    assert min(report["kinds"].values()) > 0 and len(report["kinds"]) == 10  # every kind was sent
+    assert report["expected_bad_frames"] > FUZZ_COUNT // 3
+    assert report["counted_bad_frames"] == report["expected_bad_frames"]
+    assert report["sys_status_errors_count1"] == report["expected_bad_frames"]
+    assert report["acks"] == report["expected_acks"] and not report["acks_by_command_missing"]
+    assert report["sys_status_errors_count2"] > 0  # refused inputs (foreign senders, bad values)
+    assert report["bad_input_statustexts"] > 0
+
+
+def _command(mav, command: int, *params: float) -> bytes:
+    p = (list(params) + [0.0] * 7)[:7]
+    return mavlink.MAVLink_command_long_message(1, 1, command, 0, *p).pack(mav)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "vehicle_sim/endpoint.py cmd_set_message_interval accepts any finite interval "
+    "(max(1000, round(interval_us)), no upper bound); cmd_get_message_interval then packs "
+    "MESSAGE_INTERVAL.interval_us (int32) with it: struct.error, the simulator exits 1"))
+def test_a_huge_message_interval_does_not_crash_the_simulator(tmp_path):
+    fuzz = SimFuzz(tmp_path)
+    mav = encoder(77, 1)  # not even the controller: SET/GET_MESSAGE_INTERVAL are open to anyone
+    fuzz.send(0, _command(mav, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e12))
+    fuzz.send(0, _command(mav, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE))
+    answered = fuzz.sync(timeout_s=10)
+    code, _, stderr = fuzz.stop()
+    assert answered and code == 0, stderr[-1500:]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "vehicle_sim/endpoint.py _targets_us reads getattr(msg, 'target_system', 0), but MANUAL_CONTROL's "
+    "target field is `target`: MANUAL_CONTROL addressed to another system is obeyed"))
+def test_manual_control_for_another_system_is_refused(tmp_path):
+    fuzz = SimFuzz(tmp_path)
+    mav = encoder(255, 190)
+    msg = mavlink.MAVLink_manual_control_message(42, 0, 0, 0, 1000, 0)  # target 42, full starboard
+    fuzz.send(0, msg.pack(mav))
+    assert fuzz.sync(timeout_s=10)
+    _, summary, _ = fuzz.stop()
+    assert summary["counters"].get("wrong_target", 0) == 1
+
+
+# --------------------------------------------------------------------------- the learner's station endpoint
+def station_link(tmp_path: Path):
+    from learner.station_link import StationLink
+
+    cfg = load_config(str(CONFIGS / "line.yaml"), []).trainer
+    port = free_udp_port()
+    return StationLink(cfg, f"udpin:127.0.0.1:{port}", 255, 191, tmp_path / "feedback.jsonl"), port
+
+
+def fuzz_station(tmp_path: Path, count: int, seed: int):
+    """Fuzz datagrams into a StationLink (the learner's udpin endpoint, trainer.learner_endpoint)."""
+    from auv_sil import feedback
+
+    station, port = station_link(tmp_path)
+    fuzzer = FrameFuzzer(seed)
+    ref = ReferenceConn(255, 191)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    expected = {"bad": 0, "rewards_from_others": 0, "rewards": 0}
+    good_station = encoder(255, 190)
+    acks = 0
+    try:
+        for i in range(count):
+            if i % 10 == 0:  # a real reward now and then, from the station's ids
+                value = (0.8, -0.8, 0.5, -0.5, 0.3, math.nan)[i // 10 % 6]
+                datagram = mavlink.MAVLink_named_value_float_message(
+                    i, feedback.HUMAN_REWARD.encode(), value).pack(good_station)
+            elif i % 10 == 5:  # a reward from someone else
+                datagram = mavlink.MAVLink_named_value_float_message(
+                    i, feedback.HUMAN_REWARD.encode(), 0.8).pack(encoder(fuzzer.rng.randint(1, 254), 1))
+            else:
+                _, datagram = fuzzer.datagram()
+            msgs, bad = reference_parse(ref, datagram)
+            expected["bad"] += bad
+            for m in msgs:
+                if m.get_type() == "NAMED_VALUE_FLOAT" and feedback.name_of(m) == feedback.HUMAN_REWARD:
+                    if (m.get_srcSystem(), m.get_srcComponent()) != (255, 190):
+                        expected["rewards_from_others"] += 1
+                    else:
+                        expected["rewards"] += 1
+            sock.sendto(datagram, ("127.0.0.1", port))
+            station.poll(0.0)
+            while True:
+                try:
+                    sock.recvfrom(65535)
+                    acks += 1
+                except BlockingIOError:
+                    break
+            if i % 200 == 0:
+                time.sleep(0.01)
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            station.poll(0.05)
+        return station, expected
+    finally:
+        sock.close()
+        station.close()
+
+
+def test_station_endpoint_survives_fuzz_and_refuses_rewards_from_others(tmp_path):
+    station, expected = fuzz_station(tmp_path, FUZZ_COUNT, seed=7)
+    assert expected["bad"] > FUZZ_COUNT // 4
+    # every HUMAN_REWARD from a foreign sender is refused (and acked as refused)
+    assert station.refused >= expected["rewards_from_others"] > 0
+    # the station's own rewards: the valid ones wait for the learner, the rest are refused
+    assert 0 < len(station.pending) <= expected["rewards"]
+    assert all(r.sender == (255, 190) and r.value in (0.8, -0.8, 0.5, -0.5) for r in station.pending)
+    log = [json.loads(line) for line in (tmp_path / "feedback.jsonl").read_text().splitlines()]
+    assert log and all(r["result"] < 0 for r in log)  # only refusals are resolved without the learner
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "learner/station_link.py StationLink.poll discards read_messages' bad-frame count "
+    "(`msgs, _bad, more = read_messages(self.conn)`): bad datagrams at the station endpoint are not counted"))
+def test_station_endpoint_counts_bad_frames(tmp_path):
+    station, expected = fuzz_station(tmp_path, 500, seed=8)
+    assert getattr(station, "bad_frames", None) == expected["bad"]
+
+
+def test_learner_process_survives_fuzz_on_its_station_endpoint(tmp_path):
+    """`auv-sil learn` with a station endpoint that receives garbage the whole run."""
+    sim_port, station_port = free_udp_port(), free_udp_port()
+    sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIGS / "line.yaml"),
+                            "--lockstep", "--out", f"udpout:127.0.0.1:{sim_port}", "--tlog", ""],
+                           cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stop = threading.Event()
+    sent = [0]
+
+    def blast() -> None:
+        fuzzer = FrameFuzzer(seed=9)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.is_set() and sent[0] < 20000:
+                s.sendto(fuzzer.datagram()[1], ("127.0.0.1", station_port))
+                sent[0] += 1
+                time.sleep(0.0005)
+
+    thread = threading.Thread(target=blast, daemon=True)
+    thread.start()
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "auv_sil", "learn", "--config", str(CONFIGS / "line.yaml"), "--agent", "dqnh",
+             "--episodes", "1", "--master", f"udpin:127.0.0.1:{sim_port}", "--station",
+             f"udpin:127.0.0.1:{station_port}", "--run-dir", str(tmp_path / "run"),
+             "--set", "trainer.kind=simulated", "--set", "trainer.connect_timeout_s=1",
+             "--set", "trainer.sync_timeout_s=0.005", "--set", "path.length_m=15"],
+            cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    finally:
+        stop.set()
+        thread.join()
+        sim.send_signal(2)
+        sim.communicate(timeout=20)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert sent[0] > 500
+    assert json.loads(done.stdout.strip().splitlines()[-1])["episodes_done"] == 1
+
+
+# --------------------------------------------------------------------------- read_messages properties
+def parse(*datagrams: bytes) -> list[tuple[list, int]]:
+    conn = ReferenceConn()
+    return [reference_parse(conn, d) for d in datagrams]
+
+
+frames = st.builds(lambda seed, v1: FrameFuzzer(seed).frame(v1=v1), st.integers(0, 2**32), st.booleans())
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=3000))
+def test_read_messages_never_raises_on_any_bytes(data):
+    (msgs, bad), = parse(data)
+    assert bad >= 0 and all(m.get_type() != "BAD_DATA" for m in msgs)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames)
+def test_a_valid_frame_parses_to_one_message_and_no_bad_frame(frame):
+    (msgs, bad), = parse(frame)
+    assert bad == 0 and len(msgs) == 1 and msgs[0].get_type() in CLASSES
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames, st.data())
+def test_a_truncated_frame_is_one_bad_frame_and_the_next_datagram_is_unaffected(frame, data):
+    cut = data.draw(st.integers(1, len(frame) - 1))
+    (msgs, bad), (after, after_bad) = parse(frame[:cut], frame)
+    assert msgs == [] and bad >= 1
+    assert after_bad == 0 and len(after) == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames, st.integers(1, 255), st.booleans())
+def test_a_frame_with_a_bad_checksum_is_counted_not_returned(frame, xor, high_byte):
+    bad_frame = bytearray(frame)
+    bad_frame[-1 if high_byte else -2] ^= xor
+    (msgs, bad), = parse(bytes(bad_frame))
+    assert bad >= 1 and not any(m.get_msgbuf() == bytes(bad_frame) for m in msgs)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(frames, min_size=2, max_size=8))
+def test_frames_sharing_a_datagram_all_parse(batch):
+    (msgs, bad), = parse(b"".join(batch))
+    assert bad == 0 and len(msgs) == len(batch)
+
+
+@settings(max_examples=100, deadline=None)
+@given(frames, st.binary(min_size=1, max_size=2000))
+def test_garbage_after_a_frame_is_counted_and_does_not_hide_the_frame(frame, junk):
+    (msgs, bad), = parse(frame + junk)
+    assert msgs and msgs[0].get_msgbuf() == frame
+    assert bad >= 1 or all(m.get_type().startswith("UNKNOWN_") for m in msgs[1:]) or len(msgs) > 1
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "auv_sil/mav.py read_messages counts only BAD_DATA: pymavlink returns a frame with an unknown "
+    "message id as MAVLink_unknown (UNKNOWN_<id>) without any CRC check, so a frame whose id byte "
+    "was corrupted is neither counted as bad nor reported"))
+def test_a_frame_with_a_corrupted_message_id_is_counted():
+    frame = bytearray(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(encoder(255, 190)))
+    frame[8] = 0x7F  # bytes 7-9 are the message id: 0 -> 0x7F00, which common.xml does not define
+    (msgs, bad), = parse(bytes(frame))
+    assert bad == 1 and msgs == []
+
+
+# --------------------------------------------------------------------------- config loader properties
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=True),
+                    st.text(max_size=20))
+values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                       st.dictionaries(st.text(max_size=8), inner, max_size=3)),
+                      max_leaves=8)
+known_keys = {name: sorted(cls.__dataclass_fields__) for name, cls in SECTIONS.items()}
+
+
+@st.composite
+def section_mappings(draw):
+    names = draw(st.lists(st.one_of(st.sampled_from(sorted(SECTIONS)), st.text(max_size=8), st.integers()),
+                          max_size=4))
+    out = {}
+    for name in names:
+        if draw(st.integers(0, 9)) == 0:
+            out[name] = draw(values)  # not a mapping
+            continue
+        keys = known_keys.get(name, []) if isinstance(name, str) else []
+        key_strategy = st.sampled_from(keys) if keys else st.text(max_size=8)
+        out[name] = draw(st.dictionaries(st.one_of(key_strategy, st.text(max_size=8)), values, max_size=4))
+    return out
+
+
+def load_yaml_text(text: str) -> None:
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        f.write(text)
+    try:
+        load_config(f.name, [])
+    except ConfigError as err:
+        assert f.name in str(err)
+    finally:
+        Path(f.name).unlink()
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(section_mappings())
+def test_config_loader_raises_only_config_error_on_random_mappings(data):
+    try:
+        text = yaml.safe_dump(data, allow_unicode=True)
+    except yaml.YAMLError:
+        return
+    load_yaml_text(text)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(sorted(SECTIONS)), st.data())
+def test_config_loader_raises_only_config_error_on_random_values_of_known_keys(section, data):
+    keys = known_keys[section]
+    mapping = data.draw(st.dictionaries(st.sampled_from(keys), values, min_size=1, max_size=3))
+    load_yaml_text(yaml.safe_dump({section: mapping}))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=200))
+def test_config_loader_raises_only_config_error_on_random_text(text):
+    load_yaml_text(text)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(
+    st.builds(lambda s, k, v: f"{s}.{k}={v}", st.sampled_from(sorted(SECTIONS)), st.text(max_size=12),
+              st.text(max_size=12)),
+    st.builds(lambda s, v: f"{s[0]}.{s[1]}={v}",
+              st.sampled_from([(n, k) for n, ks in known_keys.items() for k in ks]),
+              st.one_of(st.text(max_size=12), st.sampled_from(["nan", "inf", "-1", "0", "[1, 2]", "{a: 1}",
+                                                                "1e400", "[]", "null", "'x'", "[[1,2]]"]))),
+    st.text(max_size=20)), max_size=4))
+def test_config_overrides_raise_only_config_error(overrides):
+    try:
+        load_config(str(CONFIGS / "line.yaml"), overrides)
+    except ConfigError:
+        pass
