@@ -45,6 +45,7 @@ class TelemetryIntake:
         self.refused: collections.Counter[str] = collections.Counter()
         self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
         self.last_rudder_pwm: int | None = None
+        self._jump_candidate_ms: int | None = None
 
     def reset_clock(self) -> None:
         """Forget the vehicle clock (a new connection: the vehicle may have rebooted)."""
@@ -60,6 +61,21 @@ class TelemetryIntake:
 
     def _seconds(self, time_boot_ms: int) -> float:
         return (time_boot_ms - self.epoch_ms) / 1000.0
+
+    def _confirmed_jump(self, time_boot_ms: int) -> bool:
+        """A clock jump of more than JUMP_MS ahead is believed only when the next ATTITUDE lands
+        there too (a real gap in the stream); one stray stamp would otherwise move the EKF's time
+        ahead and make every following measurement stale."""
+        if self.vehicle_time_ms is None or time_boot_ms <= self.vehicle_time_ms + self.JUMP_MS:
+            self._jump_candidate_ms = None
+            return True
+        candidate, self._jump_candidate_ms = self._jump_candidate_ms, time_boot_ms
+        if candidate is not None and 0 < time_boot_ms - candidate <= self.JUMP_MS:
+            return True
+        self.refused["time_jump_unconfirmed"] += 1
+        return False
+
+    JUMP_MS = 1000
 
     def _plausible_time(self, time_s: float) -> bool:
         if self.vehicle_time_s is not None and time_s > self.vehicle_time_s + self.max_time_skew_s:
@@ -86,7 +102,7 @@ class TelemetryIntake:
         if self.vehicle_time_ms is not None and msg.time_boot_ms + 1000 < self.vehicle_time_ms:
             self.refused["clock_went_back"] += 1  # a reboot, or a replayed old message
             return
-        if not self._plausible_time(t):
+        if not self._plausible_time(t) or not self._confirmed_jump(msg.time_boot_ms):
             return
         if self.vehicle_time_ms is None or msg.time_boot_ms > self.vehicle_time_ms:
             self.vehicle_time_ms = msg.time_boot_ms
@@ -109,6 +125,9 @@ class TelemetryIntake:
             self.refused["position_invalid"] += 1
             return
         if not self._plausible_time(t):
+            return
+        if self.vehicle_time_ms is not None and msg.time_boot_ms > self.vehicle_time_ms + self.JUMP_MS:
+            self.refused["position_time_ahead"] += 1  # a fix cannot be newer than the attitude clock
             return
         if self.last_position_fix is not None and self.last_position_fix[0] == t:
             return  # the same fix re-sent at a higher stream rate

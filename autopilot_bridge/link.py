@@ -362,10 +362,7 @@ class VehicleLink:
         fence = mavlink.MAVLink_command_long_message(
             self.target_system, self.target_component, FENCE_COMMAND, 0,
             float(mavlink.MAVLINK_MSG_ID_ATTITUDE), 0, 0, 0, 0, 0, 0)
-        frames = []
-        for msg in (fence, request, fence):
-            frames.append(msg.pack(self.mav))
-            self.mav.seq = (self.mav.seq + 1) % 256
+        frames = [pack(self.mav, msg) for msg in (fence, request, fence)]
         self.conn.write(b"".join(frames))
         for frame in frames:
             self.tlog.write(frame)

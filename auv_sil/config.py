@@ -11,6 +11,7 @@ dotted key, e.g. ``configs/line.yaml: vehicle.rudder_limit_deg: must be > 0 (got
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -52,7 +53,7 @@ def _type_name(tp: Any) -> str:
         return " or ".join(_type_name(a) for a in get_args(tp))
     if tp is type(None):
         return "null"
-    return {float: "a number", int: "an integer", str: "a string", bool: "true/false"}.get(
+    return {float: "a finite number", int: "an integer", str: "a string", bool: "true/false"}.get(
         tp, getattr(tp, "__name__", str(tp))
     )
 
@@ -88,8 +89,8 @@ def _coerce(value: Any, tp: Any) -> Any:
         if isinstance(value, int) and not isinstance(value, bool):
             return value
         raise TypeError
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if tp is float:  # inf and nan are never a valid setting
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
             return float(value)
         raise TypeError
     if tp is str:
@@ -153,6 +154,21 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def _duplicate_key(node: yaml.Node, path: tuple[str, ...] = ()) -> tuple[str, int] | None:
+    """The dotted key set twice in one mapping (PyYAML keeps the last silently), and its line."""
+    if isinstance(node, yaml.MappingNode):
+        seen = set()
+        for key_node, value_node in node.value:
+            key = str(key_node.value)
+            if key in seen:
+                return ".".join(path + (key,)), key_node.start_mark.line + 1
+            seen.add(key)
+            found = _duplicate_key(value_node, path + (key,))
+            if found:
+                return found
+    return None
+
+
 def parse_override(text: str) -> tuple[str, str, Any]:
     """Parse `section.key=value` (value as a YAML scalar or list)."""
     if "=" not in text or "." not in text.split("=", 1)[0]:
@@ -177,15 +193,21 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             raise ConfigError(source, None, "file not found") from None
         except OSError as err:
             raise ConfigError(source, None, f"cannot read: {err.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(source, None, "not a UTF-8 text file") from None
         try:
+            duplicate = _duplicate_key(yaml.compose(text, Loader=yaml.SafeLoader))
             loaded = yaml.safe_load(text)
         except yaml.YAMLError as err:
             raise ConfigError(source, None, f"YAML syntax error: {err}") from None
+        if duplicate:
+            raise ConfigError(source, duplicate[0], f"set twice (again on line {duplicate[1]}): which one is meant?")
         if loaded is None:
             loaded = {}
         if not isinstance(loaded, dict):
             raise ConfigError(source, None, "top level must be a mapping of sections")
-        data = {k: dict(v) if isinstance(v, dict) else v for k, v in loaded.items()}
+        # an empty section (`sim:` with every key commented out) is an empty mapping
+        data = {k: {} if v is None else dict(v) if isinstance(v, dict) else v for k, v in loaded.items()}
     sections = _sections()
     for name in data:
         if name not in sections:
@@ -195,9 +217,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         section, key, value = parse_override(text)
         if section not in sections:
             raise ConfigError("--set", section, f"unknown section (known: {', '.join(sections)})")
-        if not isinstance(data.get(section, {}), dict):
-            data[section] = {}
-        data.setdefault(section, {})[key] = value
+        if not isinstance(data.setdefault(section, {}), dict):
+            raise ConfigError(source, section, f"must be a mapping of keys, got {type(data[section]).__name__}")
+        data[section][key] = value
         override_source[section] = f"{source} with --set"
     built = {
         name: build_section(cls, data.get(name, {}), override_source.get(name, source), name)

@@ -84,7 +84,8 @@ def read_messages(conn) -> tuple[list, int, bool]:
         msg = conn.recv_msg()
         if msg is None:
             return [], 0, False
-        return ([], 1, True) if msg.get_type() == "BAD_DATA" else ([msg], 0, True)
+        bad = msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN")
+        return ([], 1, True) if bad else ([msg], 0, True)
     data = conn.recv()
     if not data:
         return [], 0, False
@@ -101,5 +102,7 @@ def read_messages(conn) -> tuple[list, int, bool]:
         parser.buf_index = 0
         parser.expected_length = mavlink.HEADER_LEN_V1 + 2
         parser.have_prefix_error = False
-    good = [m for m in parsed if m.get_type() != "BAD_DATA"]
+    # pymavlink returns a frame with an unknown message id as UNKNOWN_<id> without a CRC check
+    # (it cannot know the CRC extra): for a common.xml peer that is a corrupted frame.
+    good = [m for m in parsed if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")]
     return good, len(parsed) - len(good) + int(leftover), True

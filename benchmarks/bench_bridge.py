@@ -602,19 +602,22 @@ def main() -> int:
     stamp = {"command": " ".join(["python", *sys.argv]),
              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
              "machine": machine()}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+
+    def save() -> None:  # after every task and part: a later failure keeps what was measured
+        args.out.write_text(json.dumps(results, indent=1) + "\n")
+
     if args.part in ("accuracy", "all"):
-        accuracy = part_accuracy(args)
-        for entry in accuracy["tasks"].values():
-            entry.update(stamp)
-        old = results.get("accuracy", {}).get("tasks", {})
-        accuracy["tasks"] = {**old, **accuracy["tasks"]}  # a run of some tasks keeps the others
-        results["accuracy"] = accuracy
+        old_tasks = results.get("accuracy", {}).get("tasks", {})
+        for task in args.tasks:
+            accuracy = part_accuracy(argparse.Namespace(**{**vars(args), "tasks": [task]}))
+            accuracy["tasks"][task].update(stamp)
+            old_tasks = {**old_tasks, **accuracy["tasks"]}  # a run of some tasks keeps the others
+            results["accuracy"] = {**accuracy, "tasks": old_tasks}
+            save()
     if args.part in ("cost", "all"):
         results["cost"] = {**part_cost(args), **stamp}
-    for key in ("machine", "date", "command"):  # older layout: one stamp for the whole file
-        results.pop(key, None)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=1) + "\n")
+        save()
     print(json.dumps({"command": "bench_bridge", "out": str(args.out),
                       **({"accuracy": {t: {"ekf_pos_rms_m": e["online"]["position_m"]["ekf"]["rms"],
                                            "raw_held_pos_rms_m": e["online"]["position_m"]["raw_held"]["rms"],

@@ -9,12 +9,10 @@ autopilot_bridge.link.VehicleLink.step after a SIM_RESET; medians over --repeats
   faulty          through netem with --loss 0.2 --duplicate 0.1 --reorder 0.1 --corrupt 0.01
   faulty_jitter   ... and --delay-ms 1 --jitter-ms 1
 
-Each row runs twice: with the simulator as it is, and with its frames numbered (tests/
-sim_numbered.py: the same simulator, but pack() advances the MAVLink sequence number, which
-vehicle_sim does not do yet). Only with numbered frames can the link check that a step's
-telemetry arrived complete (see autopilot_bridge/link.py); `identical` says whether the
-telemetry the link handed to its listeners (every frame of every step, in order) is byte for
-byte that of the direct run.
+`identical` says whether the telemetry the link handed to its listeners (the payloads of every
+ATTITUDE, position, SERVO_OUTPUT_RAW and SIM_STATE frame of every step, in order) is byte for byte
+that of the direct run of the same repeat; the link stats say what it took (resends, repeats of
+a step whose telemetry had a gap, gaps presumed to be non-telemetry, duplicates dropped).
 
     /tmp/venv/bin/python benchmarks/bench_netem.py [--steps 1000] [--repeats 3]
 """
@@ -51,7 +49,6 @@ ROWS = {
     "faulty": FAULTS,
     "faulty_jitter": FAULTS + ["--delay-ms", "1", "--jitter-ms", "1"],
 }
-SIM_KINDS = ("as_is", "numbered")
 
 
 def free_port() -> int:
@@ -77,15 +74,14 @@ def stop(proc: subprocess.Popen) -> dict | None:
     return json.loads(lines[-1]) if lines else None
 
 
-def run_row(faults: list[str] | None, sim_kind: str, steps: int, seed: int) -> dict:
+def run_row(faults: list[str] | None, steps: int, seed: int) -> dict:
     master = free_port()
     out = master if faults is None else free_port()
     procs = []
     if faults is not None:
         procs.append(start(["-m", "auv_sil", "netem", "--listen", f"127.0.0.1:{out}", "--forward",
                             f"127.0.0.1:{master}", *faults, "--seed", str(seed)]))
-    launcher = ["-m", "auv_sil"] if sim_kind == "as_is" else [str(REPO / "tests" / "sim_numbered.py")]
-    sim = start([*launcher, "sim", "--config", str(CONFIG), "--lockstep", "--out",
+    sim = start(["-m", "auv_sil", "sim", "--config", str(CONFIG), "--lockstep", "--out",
                  f"udpout:127.0.0.1:{out}", "--tlog", "", "--set", "sim.failsafe_timeout_s=600"])
     config = load_config(str(CONFIG), [])
     link = VehicleLink(config.link, f"udpin:127.0.0.1:{master}")
@@ -134,31 +130,28 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
-    results: dict[str, dict] = {kind: {} for kind in SIM_KINDS}
+    rows: dict[str, list] = {}
     for repeat in range(args.repeats):
-        for kind in SIM_KINDS:
-            for row, faults in ROWS.items():
-                r = run_row(faults, kind, args.steps, args.seed + repeat)
-                results[kind].setdefault(row, []).append(r)
-                print(f"repeat {repeat + 1} {kind:8s} {row:14s} {r['steps_per_s']:8.1f} steps/s  "
-                      f"resends {r['link']['step_resends']:4d} replays {r['link']['step_replays']:5d} "
-                      f"presumed {r['link']['presumed_gaps']:3d}", flush=True)
+        for row, faults in ROWS.items():
+            r = run_row(faults, args.steps, args.seed + repeat)
+            rows.setdefault(row, []).append(r)
+            print(f"repeat {repeat + 1} {row:14s} {r['steps_per_s']:8.1f} steps/s  "
+                  f"resends {r['link']['step_resends']:4d} replays {r['link']['step_replays']:5d} "
+                  f"presumed {r['link']['presumed_gaps']:3d}", flush=True)
     table: dict[str, dict] = {}
-    for kind, rows in results.items():
-        table[kind] = {}
-        for row, runs in rows.items():
-            # the direct run of the same repeat is the reference for `identical`
-            same = [r["telemetry_sha256"] == ref["telemetry_sha256"] for r, ref in zip(runs, rows["direct"])]
-            table[kind][row] = {
-                "steps_per_s": statistics.median(r["steps_per_s"] for r in runs),
-                "all": [r["steps_per_s"] for r in runs],
-                "identical_to_direct": all(same),
-                "identical_runs": f"{sum(same)}/{len(same)}",
-                "last": runs[-1],
-            }
-        direct = table[kind]["direct"]["steps_per_s"]
-        for row in ROWS:
-            table[kind][row]["ratio_to_direct"] = round(table[kind][row]["steps_per_s"] / direct, 3)
+    for row, runs in rows.items():
+        # the direct run of the same repeat is the reference for `identical`
+        same = [r["telemetry_sha256"] == ref["telemetry_sha256"] for r, ref in zip(runs, rows["direct"])]
+        table[row] = {
+            "steps_per_s": statistics.median(r["steps_per_s"] for r in runs),
+            "all": [r["steps_per_s"] for r in runs],
+            "identical_to_direct": all(same),
+            "identical_runs": f"{sum(same)}/{len(same)}",
+            "last": runs[-1],
+        }
+    direct = table["direct"]["steps_per_s"]
+    for row in ROWS:
+        table[row]["ratio_to_direct"] = round(table[row]["steps_per_s"] / direct, 3)
     record = {
         "benchmark": "netem",
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -169,11 +162,10 @@ def main() -> None:
     }
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"\n{'sim':9s} {'row':14s} {'steps/s':>9s} {'x direct':>9s}  identical")
-    for kind in SIM_KINDS:
-        for row in ROWS:
-            t = table[kind][row]
-            print(f"{kind:9s} {row:14s} {t['steps_per_s']:9.1f} {t['ratio_to_direct']:9.3f}  {t['identical_runs']}")
+    print(f"\n{'row':14s} {'steps/s':>9s} {'x direct':>9s}  identical")
+    for row in ROWS:
+        t = table[row]
+        print(f"{row:14s} {t['steps_per_s']:9.1f} {t['ratio_to_direct']:9.3f}  {t['identical_runs']}")
     print(f"wrote {RESULTS.relative_to(REPO)}")
 
 

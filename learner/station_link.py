@@ -45,6 +45,7 @@ class StationLink:
         self.paused = False
         self.save_requested = False
         self.refused = 0
+        self.bad_frames = 0  # malformed datagrams at this endpoint
         self.last_heard: float | None = None
         self._next_heartbeat = 0.0
 
@@ -64,7 +65,8 @@ class StationLink:
             if not readable:
                 return
         while True:
-            msgs, _bad, more = read_messages(self.conn)
+            msgs, bad, more = read_messages(self.conn)
+            self.bad_frames += bad
             for msg in msgs:
                 self._handle(msg)
             if not more:

@@ -3,8 +3,7 @@
 Every file must be refused before anything starts: exit code 2, one error line that names the file
 and the key (the first line of each file says which: `# expect: section.key`, or `-` for errors
 of the file as a whole), and no traceback. Files alternate between `auv-sil sim` and
-`auv-sil follow`; the ones in KNOWN_BAD are accepted (or crash) today and are xfailed with the
-code at fault.
+`auv-sil follow`.
 """
 
 from __future__ import annotations
@@ -20,14 +19,6 @@ from conftest import free_udp_port
 
 CORPUS = Path(__file__).resolve().parent / "bad_configs"
 FILES = sorted(CORPUS.glob("*.yaml"))
-KNOWN_BAD = {
-    "not_utf8.yaml": "auv_sil/config.py load_config: Path.read_text() raises UnicodeDecodeError, which is "
-                     "not caught (only FileNotFoundError/OSError): exit 1 with a traceback",
-    "infinite_noise.yaml": "auv_sil/sections/sensors.py: require(value >= 0) lets .inf through; the same "
-                           "holds for most `> 0` / `>= 0` checks without math.isfinite",
-    "duplicate_key.yaml": "auv_sil/config.py uses yaml.safe_load, which keeps the last of duplicate keys "
-                          "silently (here the invalid 0 is overwritten by 20)",
-}
 
 
 def expected_key(path: Path) -> str | None:
@@ -59,15 +50,12 @@ def assert_refused(done: subprocess.CompletedProcess, config: Path, key: str | N
 
 
 def test_the_corpus_is_big_enough():
-    assert len(FILES) - len(KNOWN_BAD) >= 20
-    assert all(name in {f.name for f in FILES} for name in KNOWN_BAD)
+    assert len(FILES) >= 20
 
 
 @pytest.mark.parametrize("config", FILES, ids=[f.stem for f in FILES])
-def test_bad_config_is_refused_with_its_key_and_file(config, request):
-    if config.name in KNOWN_BAD:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=KNOWN_BAD[config.name]))
-    command = "sim" if FILES.index(config) % 2 == 0 or config.name in KNOWN_BAD else "follow"
+def test_bad_config_is_refused_with_its_key_and_file(config):
+    command = "sim" if FILES.index(config) % 2 == 0 else "follow"
     assert_refused(run(command, config), config, expected_key(config))
 
 
@@ -90,12 +78,16 @@ def test_an_override_names_the_key_too(tmp_path):
     assert done.returncode == 2 and "vehicle.rudder_limit_deg" in done.stderr and "Traceback" not in done.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "auv_sil/config.py load_config: an override of a section whose value in the file is not a mapping "
-    "replaces that value with {} (`if not isinstance(data.get(section, {}), dict): data[section] = {}`), "
-    "so `sim: 10` in the file is silently accepted as soon as any --set sim.* is given (the sim CLI adds "
-    "one for --seed, --tlog, --lockstep, --speed)"))
 def test_a_bad_section_is_refused_even_with_an_override():
     config = CORPUS / "section_not_a_mapping.yaml"
     done = run("sim", config, "--seed", "1")
     assert_refused(done, config, "sim")
+
+
+def test_an_empty_section_means_its_defaults(tmp_path):
+    from auv_sil.config import load_config
+
+    config = tmp_path / "empty.yaml"
+    config.write_text("vehicle:\nsim:\n  control_period_s: 0.2\n")  # every vehicle key commented out
+    loaded = load_config(config)
+    assert loaded.vehicle == load_config(None).vehicle and loaded.sim.control_period_s == 0.2

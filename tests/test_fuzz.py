@@ -4,7 +4,7 @@ parsers everything else trusts (the config loader and `auv_sil.mav.read_messages
 The endpoints must not crash or hang, must count every bad frame they parse (the simulator:
 counters / SYS_STATUS errors_count1) and must answer every command addressed to them (COMMAND_ACK).
 The datagram generator is tests/fuzz_frames.py; benchmarks/fuzz_endpoints.py runs the same fuzz
-at 1e5 datagrams. Known defects are pinned by xfail tests below, each naming the code at fault.
+at 1e5 datagrams.
 """
 
 from __future__ import annotations
@@ -52,10 +52,6 @@ def _command(mav, command: int, *params: float) -> bytes:
     return mavlink.MAVLink_command_long_message(1, 1, command, 0, *p).pack(mav)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "vehicle_sim/endpoint.py cmd_set_message_interval accepts any finite interval "
-    "(max(1000, round(interval_us)), no upper bound); cmd_get_message_interval then packs "
-    "MESSAGE_INTERVAL.interval_us (int32) with it: struct.error, the simulator exits 1"))
 def test_a_huge_message_interval_does_not_crash_the_simulator(tmp_path):
     fuzz = SimFuzz(tmp_path)
     mav = encoder(77, 1)  # not even the controller: SET/GET_MESSAGE_INTERVAL are open to anyone
@@ -66,9 +62,6 @@ def test_a_huge_message_interval_does_not_crash_the_simulator(tmp_path):
     assert answered and code == 0, stderr[-1500:]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "vehicle_sim/endpoint.py _targets_us reads getattr(msg, 'target_system', 0), but MANUAL_CONTROL's "
-    "target field is `target`: MANUAL_CONTROL addressed to another system is obeyed"))
 def test_manual_control_for_another_system_is_refused(tmp_path):
     fuzz = SimFuzz(tmp_path)
     mav = encoder(255, 190)
@@ -151,9 +144,6 @@ def test_station_endpoint_survives_fuzz_and_refuses_rewards_from_others(tmp_path
     assert log and all(r["result"] < 0 for r in log)  # only refusals are resolved without the learner
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "learner/station_link.py StationLink.poll discards read_messages' bad-frame count "
-    "(`msgs, _bad, more = read_messages(self.conn)`): bad datagrams at the station endpoint are not counted"))
 def test_station_endpoint_counts_bad_frames(tmp_path):
     station, expected = fuzz_station(tmp_path, 500, seed=8)
     assert getattr(station, "bad_frames", None) == expected["bad"]
@@ -252,10 +242,6 @@ def test_garbage_after_a_frame_is_counted_and_does_not_hide_the_frame(frame, jun
     assert bad >= 1 or all(m.get_type().startswith("UNKNOWN_") for m in msgs[1:]) or len(msgs) > 1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "auv_sil/mav.py read_messages counts only BAD_DATA: pymavlink returns a frame with an unknown "
-    "message id as MAVLink_unknown (UNKNOWN_<id>) without any CRC check, so a frame whose id byte "
-    "was corrupted is neither counted as bad nor reported"))
 def test_a_frame_with_a_corrupted_message_id_is_counted():
     frame = bytearray(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(encoder(255, 190)))
     frame[8] = 0x7F  # bytes 7-9 are the message id: 0 -> 0x7F00, which common.xml does not define

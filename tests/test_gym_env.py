@@ -35,10 +35,12 @@ def test_check_env_passes_through_gym_make():
 
     made = gym.make(f"learner.gym_env:{ENV_ID}", config=LINE, overrides=SHORT)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # check_env reports API problems as warnings too
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             # the unwrapped env keeps its spec, so check_env also checks render modes and double close
             check_env(made.unwrapped)
+        # check_env reports lesser API problems (unbounded spaces, ...) as "WARN: ..." warnings
+        assert not [str(w.message) for w in caught if "WARN" in str(w.message)]
     finally:
         made.close()
     assert gone(made.unwrapped.sim_process)

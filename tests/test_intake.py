@@ -228,9 +228,6 @@ def test_a_stream_of_garbage_never_moves_the_estimate():
     assert same_estimate(a, b, b.vehicle_time_s)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG (reported): a timestamp within max_time_skew_s (5 s) "
-                   "but beyond the EKF's max_lag_s (2 s) ahead passes the intake, jumps the vehicle "
-                   "clock and makes the following real telemetry stale")
 def test_a_timestamp_a_few_seconds_ahead_does_not_blind_the_filter():
     a, b = pair()
     a.feed(attitude(10_000 + 4_500, 0.0, 0.0))  # 4.5 s ahead: inside the 5 s skew allowance

@@ -5,16 +5,13 @@ The pipeline is the one a user builds: `auv-sil sim --lockstep --out udpout:127.
 `auv-sil netem --listen 127.0.0.1:A --forward 127.0.0.1:B ...`, then `auv-sil follow|learn
 --master udpin:127.0.0.1:B`; the clean run is the same without netem (the sim sends to B).
 
-Two things outside the link are pinned here, both reported as simulator issues:
+The link can only check that a step's telemetry arrived complete because the simulator numbers
+its frames (MAVLink sequence numbers; `test_the_simulator_numbers_its_frames`) and re-sends a
+step's frames byte for byte when the step is asked for again (autopilot_bridge/link.py).
 
-* vehicle_sim sends every frame with MAVLink sequence number 0 (`VehicleEndpoint.emit` packs with
-  `msg.pack(self.mav)`, which never advances `mav.seq`). Without sequence numbers the link cannot
-  tell whether a step's telemetry arrived complete, so exactness is impossible. When the simulator
-  does not number its frames, these tests run it through tests/sim_numbered.py (an encoder that
-  numbers frames, nothing else) and `test_the_simulator_numbers_its_frames` xfails.
-* The lockstep failsafe watches the controller's heartbeats on the wall clock (3 s): two
-  heartbeats lost in a row at 20 % loss can trip it inside a step, which then runs with the rudder
-  inactive. The runs here set `sim.failsafe_timeout_s=60` (both of them) to keep that out.
+The lockstep failsafe watches the controller's heartbeats on the wall clock (3 s): two heartbeats
+lost in a row at 20 % loss can trip it inside a step, which then runs with the rudder inactive
+(reported as a simulator issue). The runs here set `sim.failsafe_timeout_s=60` (both of them).
 """
 
 from __future__ import annotations
@@ -31,11 +28,10 @@ from pathlib import Path
 import pytest
 
 from auv_sil.mav import MAV_CMD_SIM_STEP
-from conftest import CONFIGS, REPO, Proc, client, free_udp_port, wait_for
+from conftest import CONFIGS, Proc, client, free_udp_port, wait_for
 
 FAULTS = ["--loss", "0.2", "--duplicate", "0.1", "--reorder", "0.1", "--corrupt", "0.01"]
 SIM_SETTINGS = ["--set", "sim.failsafe_timeout_s=60"]
-NUMBERED_SIM = REPO / "tests" / "sim_numbered.py"
 
 
 # --------------------------------------------------------------------------- netem on its own
@@ -178,33 +174,11 @@ def sim_numbers_its_frames(tmp_path: Path) -> bool:
         conn.close()
 
 
-@pytest.fixture(scope="module")
-def numbered(tmp_path_factory) -> bool:
-    return sim_numbers_its_frames(tmp_path_factory.mktemp("probe"))
+def test_the_simulator_numbers_its_frames(tmp_path):
+    assert sim_numbers_its_frames(tmp_path)
 
 
-def test_the_simulator_numbers_its_frames(numbered):
-    if not numbered:
-        pytest.xfail("vehicle_sim/endpoint.py VehicleEndpoint.emit packs with msg.pack(self.mav), which "
-                     "never advances mav.seq: every frame has MAVLink sequence number 0")
-
-
-class SimProc(Proc):
-    """`auv-sil sim`, through tests/sim_numbered.py when the simulator does not number frames."""
-
-    def __init__(self, args: list[str], cwd: Path, numbered: bool):
-        if numbered:
-            super().__init__(args, cwd)
-            return
-        import os
-        self.args = args
-        self.proc = subprocess.Popen([sys.executable, str(NUMBERED_SIM), *args], cwd=cwd,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self.stdout = self.stderr = ""
-
-
-def run_pipeline(tmp_path: Path, numbered: bool, faults: list[str] | None, client_args: list[str],
+def run_pipeline(tmp_path: Path, faults: list[str] | None, client_args: list[str],
                  timeout: float = 300) -> tuple[dict, dict | None, dict]:
     """sim (-> netem) -> client command; returns (client summary, netem summary, sim summary)."""
     master = free_udp_port()
@@ -213,8 +187,8 @@ def run_pipeline(tmp_path: Path, numbered: bool, faults: list[str] | None, clien
     if faults is not None:
         out = free_udp_port()
         netem = Netem(out, master, *faults, cwd=tmp_path)
-    sim = SimProc(["sim", "--config", str(CONFIGS / "line.yaml"), "--lockstep", "--out",
-                   f"udpout:127.0.0.1:{out}", "--tlog", "", *SIM_SETTINGS], tmp_path, numbered)
+    sim = Proc(["sim", "--config", str(CONFIGS / "line.yaml"), "--lockstep", "--out",
+                f"udpout:127.0.0.1:{out}", "--tlog", "", *SIM_SETTINGS], cwd=tmp_path)
     try:
         done = subprocess.run([sys.executable, "-m", "auv_sil", *client_args, "--config",
                                str(CONFIGS / "line.yaml"), "--master", f"udpin:127.0.0.1:{master}"],
@@ -239,9 +213,9 @@ def assert_faults_happened(netem: dict) -> None:
 FOLLOW = ["follow", "--controller", "los-pid", "--episodes", "2", "--set", "path.length_m=40"]
 
 
-def test_follow_through_loss_duplication_reordering_and_corruption_is_bit_identical(tmp_path, numbered):
-    clean, _, clean_sim = run_pipeline(tmp_path, numbered, None, FOLLOW)
-    faulty, netem, faulty_sim = run_pipeline(tmp_path, numbered, FAULTS + ["--seed", "1"], FOLLOW)
+def test_follow_through_loss_duplication_reordering_and_corruption_is_bit_identical(tmp_path):
+    clean, _, clean_sim = run_pipeline(tmp_path, None, FOLLOW)
+    faulty, netem, faulty_sim = run_pipeline(tmp_path, FAULTS + ["--seed", "1"], FOLLOW)
     assert_faults_happened(netem)
     assert faulty["per_episode"] == clean["per_episode"]
     for key in ("episodes", "mean_abs_d_m", "rms_cross_track_m", "lockstep"):
@@ -256,11 +230,11 @@ def metrics_without_wall_time(run_dir: Path) -> list[dict]:
         return [{k: v for k, v in row.items() if k not in ("wall_s", "steps_per_s")} for row in csv.DictReader(f)]
 
 
-def test_learn_through_a_faulty_link_writes_the_same_metrics(tmp_path, numbered):
+def test_learn_through_a_faulty_link_writes_the_same_metrics(tmp_path):
     runs = {}
     for name, faults in (("clean", None), ("faulty", FAULTS + ["--jitter-ms", "0.5", "--seed", "2"])):
         run_dir = tmp_path / name
-        summary, netem, _ = run_pipeline(tmp_path, numbered, faults, [
+        summary, netem, _ = run_pipeline(tmp_path, faults, [
             "learn", "--agent", "dqne", "--episodes", "2", "--seed", "3", "--run-dir", str(run_dir),
             "--set", "path.length_m=30", "--set", "agent.learning_starts=64"])
         if netem is not None:

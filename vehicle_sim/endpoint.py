@@ -225,7 +225,7 @@ class VehicleEndpoint:
         return True
 
     def _targets_us(self, msg: Any) -> bool:
-        target = getattr(msg, "target_system", 0)
+        target = getattr(msg, "target_system", getattr(msg, "target", 0))  # MANUAL_CONTROL: `target`
         if target not in (0, self.sim.system_id):
             self.counters["wrong_target"] += 1
             return False
@@ -394,7 +394,7 @@ class VehicleEndpoint:
 
     def cmd_set_message_interval(self, msg: Any, p: list[float]) -> None:
         msg_id, interval_us = int(p[0]) if math.isfinite(p[0]) else -1, p[1]
-        if msg_id not in self.intervals_us or not math.isfinite(interval_us):
+        if msg_id not in self.intervals_us or not math.isfinite(interval_us) or interval_us > 2**31 - 1:
             self.counters["denied_command"] += 1
             self.ack(msg.command, DENIED if msg_id in self.intervals_us else UNSUPPORTED, msg)
             return
