@@ -109,7 +109,11 @@ class Bridge:
                       noise_seed: int = 0) -> Observation:
         """Place the simulated vehicle, restart the estimator there, return the first observation.
 
-        noise_seed > 0 restarts the simulator's noise streams from it (exact resume)."""
+        noise_seed > 0 restarts the simulator's noise streams from it (exact resume). With
+        `episode.reset: los` (a real vehicle: no reset exists) the vehicle is driven back to the
+        start by LOS guidance instead, and the estimator keeps running."""
+        if self.config.episode.reset == "los":
+            return self.return_to_start(north, east, heading)
         self.reset_count += 1
         self.link.command_ok(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
                                                       float(self.reset_count), 0.0 if self.lockstep else 1.0,
@@ -124,6 +128,54 @@ class Bridge:
         self.rudder_rad = 0.0
         self.last = None
         return self.observe(t)
+
+    APPROACH_M = 20.0  # length of the approach line that ends at the start pose
+    RETURN_MAX_S = 600.0  # vehicle time allowed to get back to the start
+
+    def return_to_start(self, north: float, east: float, heading: float) -> Observation:
+        """Steer with LOS+PID from where the vehicle is to a point APPROACH_M behind the start,
+        then along the approach line through the start pose, until past the start."""
+        from autopilot_bridge.controllers import LosPid
+        from autopilot_bridge.paths import StraightLine
+
+        if not self.ekf.initialized:
+            self.initialize_from_telemetry()
+        obs = self.observe(self.intake.vehicle_time_s or 0.0)
+        behind = (north - self.APPROACH_M * math.cos(heading), east - self.APPROACH_M * math.sin(heading))
+        g = self.config.guidance
+        controller = LosPid(g.pid_kp, g.pid_ki, g.pid_kd, math.radians(self.config.safety.max_rudder_deg))
+        mission = self.path
+        start = obs.time_s
+        try:
+            # two legs, each a line that starts where its leg starts (a polyline's extended end
+            # legs would count a vehicle already beyond the start as finished)
+            for leg_end in (behind, (north, east)):
+                here = (obs.estimate.north, obs.estimate.east)
+                if math.dist(here, leg_end) < 1.0:
+                    continue
+                course = math.atan2(leg_end[1] - here[1], leg_end[0] - here[0])
+                self.path = StraightLine(here[0], here[1], course, math.dist(here, leg_end))
+                self.guidance.reset()
+                while not self.path.is_finished(obs.estimate.north, obs.estimate.east):
+                    if obs.time_s - start > self.RETURN_MAX_S:
+                        raise LinkError(f"return to start: not back within {self.RETURN_MAX_S:g}s")
+                    obs = self.step(controller(obs, self.config.link.control_period_s))
+        finally:
+            self.path = mission
+            self.guidance.reset()
+        return self.observe(obs.time_s)
+
+    def initialize_from_telemetry(self, timeout_s: float = 30.0) -> None:
+        """Start the estimator from the vehicle's own position fix and heading (no reset exists)."""
+        import time as wall
+
+        deadline = wall.monotonic() + timeout_s
+        while self.intake.last_position_fix is None or self.intake.last_heading is None:
+            if wall.monotonic() > deadline:
+                raise LinkError(f"no position fix and heading within {timeout_s:g}s")
+            self.link.poll(0.1)
+        t, n, e = self.intake.last_position_fix
+        self.ekf.initialize(t, n, e, self.intake.last_heading, 0.0)
 
     # ----------------------------------------------------------------- control
     def step(self, rudder_rad: float) -> Observation:

@@ -46,6 +46,7 @@ class TelemetryIntake:
         self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
         self.last_rudder_pwm: int | None = None
         self._jump_candidate_ms: int | None = None
+        self.last_heading: float | None = None  # raw, for starting the EKF without a reset
 
     def reset_clock(self) -> None:
         """Forget the vehicle clock (a new connection: the vehicle may have rebooted)."""
@@ -107,6 +108,7 @@ class TelemetryIntake:
         if self.vehicle_time_ms is None or msg.time_boot_ms > self.vehicle_time_ms:
             self.vehicle_time_ms = msg.time_boot_ms
             self.vehicle_time_s = t
+        self.last_heading = msg.yaw
         if self.ekf.initialized:
             self.ekf.update_heading(t, msg.yaw)
             self.ekf.update_yaw_rate(t, msg.yawspeed)
