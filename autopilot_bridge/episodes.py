@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 
@@ -49,6 +50,26 @@ def fixed_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartP
                                wrap_angle(course + math.radians(cfg.start_heading_error_deg)),
                                cfg.start_speed, offset))
     return poses
+
+
+def fly_episode(bridge, policy: Callable[[Any], float], pose: StartPose, cfg: EpisodeConfig,
+                noise_seed: int = 0) -> dict[str, Any]:
+    """One episode under a fixed policy (obs -> rudder rad), no learning: the evaluation metrics
+    (mean |d|, RMS true cross-track error) the follow baseline and greedy evaluations share."""
+    obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
+    abs_d, xte_sq, steps, reason = [], [], 0, None
+    while reason is None:
+        obs = bridge.step(policy(obs))
+        steps += 1
+        abs_d.append(abs(obs.d))
+        if obs.truth_cross_track is not None:
+            xte_sq.append(obs.truth_cross_track ** 2)
+        reason = termination(obs.d, obs.finished, steps, cfg, obs.breach)
+    if reason == "geofence":
+        bridge.stop_control(obs.breach or "geofence")
+    return {"steps": steps, "termination": reason, "start_offset_m": round(pose.offset_m, 3),
+            "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
+            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None}
 
 
 def termination(d: float, finished: bool, steps: int, cfg: EpisodeConfig, breach: str | None) -> str | None:

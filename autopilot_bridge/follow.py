@@ -11,7 +11,7 @@ import numpy as np
 
 from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.controllers import LosPid
-from autopilot_bridge.episodes import start_pose, termination
+from autopilot_bridge.episodes import fly_episode, start_pose
 
 log = logging.getLogger("autopilot_bridge.follow")
 
@@ -28,24 +28,9 @@ def run_follow(config: Any, master: str | None, episodes: int, tlog_path: str | 
         dt = config.link.control_period_s
         for episode in range(1, episodes + 1):
             pose = start_pose(bridge.path, config.episode, rng)
-            obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed)
             controller.reset()
-            abs_d, xte_sq, steps, reason = [], [], 0, None
-            while reason is None:
-                obs = bridge.step(controller(obs, dt))
-                steps += 1
-                abs_d.append(abs(obs.d))
-                if obs.truth_cross_track is not None:
-                    xte_sq.append(obs.truth_cross_track ** 2)
-                reason = termination(obs.d, obs.finished, steps, config.episode, obs.breach)
-            if reason == "geofence":
-                bridge.stop_control(obs.breach or "geofence")
-            result = {
-                "episode": episode, "steps": steps, "termination": reason,
-                "start_offset_m": round(pose.offset_m, 3),
-                "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
-                "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None,
-            }
+            result = {"episode": episode,
+                      **fly_episode(bridge, lambda obs: controller(obs, dt), pose, config.episode)}
             log.info("episode %d: %s", episode, result)
             results.append(result)
     finally:

@@ -33,7 +33,7 @@ from auv_sil.config import ConfigError, dump_config
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.link import LinkError
-from autopilot_bridge.episodes import fixed_start_poses, start_pose, termination
+from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
 from autopilot_bridge.features import state_dim
 from learner.credit import HumanCredit, apply_human_reward
 from learner.dqn import DQNAgent
@@ -367,20 +367,8 @@ def _write_track(path: Path, rows: list[list[float]]) -> None:
 
 def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any) -> dict[str, Any]:
     """One episode with the greedy policy and no learning; the evaluation metrics."""
-    obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
-    abs_d, xte_sq, steps, reason = [], [], 0, None
-    while reason is None:
-        obs = bridge.step(agent.rudder_angle_rad(agent.greedy_action(obs.state)))
-        steps += 1
-        abs_d.append(abs(obs.d))
-        if obs.truth_cross_track is not None:
-            xte_sq.append(obs.truth_cross_track ** 2)
-        reason = termination(obs.d, obs.finished, steps, episode_cfg, obs.breach)
-    if reason == "geofence":
-        bridge.stop_control(obs.breach or "geofence")
-    return {"steps": steps, "termination": reason, "start_offset_m": round(pose.offset_m, 3),
-            "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
-            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None}
+    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(agent.greedy_action(obs.state)),
+                       pose, episode_cfg, noise_seed)
 
 
 def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
