@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import random
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,7 @@ class Bridge:
         self.profile = make_profile(config.profile, self.link)
         self.lockstep = False
         self.rudder_rad = 0.0
+        self._last_command_time: float | None = None  # vehicle time of the last rudder command
         # Reset ids must differ from a previous session's, or the simulator takes a reset as a repeat.
         self.reset_count = random.randrange(1, 1 << 22)
         self.last: Observation | None = None
@@ -88,6 +90,7 @@ class Bridge:
         """Wait for the vehicle, learn its clock mode, request streams and the origin, arm."""
         self.link.wait_vehicle()
         self.intake.reset_clock()
+        self.intake.rebooted = False
         ack = self.link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN])
         if ack.result == mavlink.MAV_RESULT_ACCEPTED:
             self.link.poll(0.2)
@@ -126,6 +129,7 @@ class Bridge:
         self.guidance.reset()
         self.safety.reset()
         self.rudder_rad = 0.0
+        self._last_command_time = None
         self.last = None
         return self.observe(t)
 
@@ -179,24 +183,31 @@ class Bridge:
 
     # ----------------------------------------------------------------- control
     def step(self, rudder_rad: float) -> Observation:
-        """Send a rudder angle (after the safety limits) and return the next observation."""
-        period = self.config.link.control_period_s if not self.lockstep else None
-        dt = period or self._sim_period()
-        self.rudder_rad = self.safety.limit(rudder_rad, dt)
+        """Send a rudder angle (after the safety limits) and return the next observation.
+
+        The rate limit uses the vehicle time that really passed since the last command (in real
+        time, commands queued behind late telemetry must not add up to a jump)."""
+        period = self.config.link.control_period_s
         start = self.intake.vehicle_time_s or 0.0
+        elapsed = period if self.lockstep or self._last_command_time is None else max(0.0, start - self._last_command_time)
+        self.rudder_rad = self.safety.limit(rudder_rad, elapsed)
+        self._last_command_time = start
         if self.lockstep:
             self.link.step(self.profile.normalised(self.rudder_rad))
         else:
             self.profile.command(self.rudder_rad)
+            waited_since = time.monotonic()
             while (self.intake.vehicle_time_s or 0.0) < start + period - 1e-6:
                 self.link.poll(0.02)
                 self.profile.keepalive()
                 if not self.link.link_up:
                     raise LinkError("link lost while waiting for telemetry")
-        return self.observe(self.intake.vehicle_time_s or start, dt)
-
-    def _sim_period(self) -> float:
-        return self.config.link.control_period_s
+                if self.intake.rebooted:
+                    raise LinkError("the vehicle's clock restarted (a reboot?)")
+                if time.monotonic() - waited_since > self.config.link.heartbeat_timeout_s:
+                    raise LinkError("vehicle time stopped: no ATTITUDE for "
+                                    f"{self.config.link.heartbeat_timeout_s:g}s although the link is up")
+        return self.observe(self.intake.vehicle_time_s or start, period)
 
     def stop_control(self, why: str) -> None:
         """Safety stop: centre the rudder and hand control back."""

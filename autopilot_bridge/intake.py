@@ -46,10 +46,13 @@ class TelemetryIntake:
         self.last_position_fix: tuple[float, float, float] | None = None  # (t, n, e) raw, for plots
         self.last_rudder_pwm: int | None = None
         self._jump_candidate_ms: int | None = None
+        self._backwards_in_a_row = 0
+        self.rebooted = False  # set when the vehicle's clock restarted; the bridge reconnects
         self.last_heading: float | None = None  # raw, for starting the EKF without a reset
 
     def reset_clock(self) -> None:
         """Forget the vehicle clock (a new connection: the vehicle may have rebooted)."""
+        self._backwards_in_a_row = 0
         self.vehicle_time_ms = None
         self.vehicle_time_s = None
         self.epoch_ms = 0
@@ -77,6 +80,7 @@ class TelemetryIntake:
         return False
 
     JUMP_MS = 1000
+    REBOOT_AFTER = 10  # ATTITUDE messages in a row from before our clock: the vehicle restarted
 
     def _plausible_time(self, time_s: float) -> bool:
         if self.vehicle_time_s is not None and time_s > self.vehicle_time_s + self.max_time_skew_s:
@@ -101,8 +105,13 @@ class TelemetryIntake:
             self.refused["attitude_invalid"] += 1
             return
         if self.vehicle_time_ms is not None and msg.time_boot_ms + 1000 < self.vehicle_time_ms:
-            self.refused["clock_went_back"] += 1  # a reboot, or a replayed old message
+            self.refused["clock_went_back"] += 1  # a replayed old message, or a reboot:
+            self._backwards_in_a_row += 1         # a whole stream from the past is a reboot
+            if self._backwards_in_a_row >= self.REBOOT_AFTER:
+                self.rebooted = True
+                self.reset_clock()
             return
+        self._backwards_in_a_row = 0
         if not self._plausible_time(t) or not self._confirmed_jump(msg.time_boot_ms):
             return
         if self.vehicle_time_ms is None or msg.time_boot_ms > self.vehicle_time_ms:

@@ -6,7 +6,8 @@ tests/test_fuzz.py (tests/fuzz_frames.py). Writes benchmarks/results/fuzz.json.
 What is checked: the simulator still answers (a REQUEST_MESSAGE round trip every --sync-every
 datagrams), exits 0 on SIGINT with no traceback, counts every bad frame that read_messages finds in
 the datagrams (summary counters and SYS_STATUS errors_count1), and acks every command addressed to
-it. `--with-known-bugs` also lets the generator send what the test suite keeps out of the random
+it. `--chunk N` restarts the simulator every N datagrams (writes fuzz_chunked.json), to fuzz
+past a crash that ends a single run. `--with-known-bugs` also lets the generator send what the test suite keeps out of the random
 stream (huge SET_MESSAGE_INTERVAL intervals, a known crash).
 
     /tmp/venv/bin/python benchmarks/fuzz_endpoints.py --count 100000
@@ -54,25 +55,43 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--sync-every", type=int, default=250)
     parser.add_argument("--with-known-bugs", action="store_true")
+    parser.add_argument("--chunk", type=int, default=0, metavar="N",
+                        help="a fresh simulator every N datagrams (0: one simulator for all)")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        fuzz = SimFuzz(Path(tmp))
-        sim = fuzz.run(FrameFuzzer(args.seed, known_bugs_avoided=not args.with_known_bugs), args.count,
-                       sync_every=args.sync_every)
-    sim["ok"] = bool(sim["still_answering"] and sim["exit_code"] == 0 and not sim["traceback"]
-                     and sim["counted_bad_frames"] == sim["expected_bad_frames"]
-                     and sim["acks"] == sim["expected_acks"])
+    chunk = args.chunk or args.count
+    runs = []
+    for start in range(0, args.count, chunk):
+        with tempfile.TemporaryDirectory() as tmp:
+            fuzz = SimFuzz(Path(tmp))
+            seed = args.seed + start
+            run = fuzz.run(FrameFuzzer(seed, known_bugs_avoided=not args.with_known_bugs),
+                           min(chunk, args.count - start), sync_every=args.sync_every)
+        run["seed"] = seed
+        run["ok"] = bool(run["still_answering"] and run["exit_code"] == 0 and not run["traceback"]
+                         and run["counted_bad_frames"] == run["expected_bad_frames"]
+                         and run["acks"] == run["expected_acks"])
+        runs.append(run)
+        print(json.dumps({k: v for k, v in run.items() if k not in ("stderr_tail", "sim_counters", "kinds")},
+                         default=str), flush=True)
+    sim = runs[0] if len(runs) == 1 else {
+        "chunks": len(runs), "chunk": chunk, "ok": all(r["ok"] for r in runs),
+        "datagrams_sent": sum(r["datagrams_sent"] for r in runs),
+        "expected_bad_frames": sum(r["expected_bad_frames"] for r in runs),
+        "counted_bad_frames": sum(r["counted_bad_frames"] or 0 for r in runs),
+        "expected_acks": sum(r["expected_acks"] for r in runs), "acks": sum(r["acks"] for r in runs),
+        "fuzz_wall_s": round(sum(r["fuzz_wall_s"] for r in runs), 2), "runs": runs,
+        "stderr_tail": "".join(r["stderr_tail"] for r in runs)}
     station = station_run(args.station_count, args.seed) if args.station_count else None
     record = {"benchmark": "fuzz", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "command": "python benchmarks/fuzz_endpoints.py " + " ".join(sys.argv[1:]),
               "simulator": sim, "station": station}
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(record, indent=2, default=str) + "\n")
-    print(json.dumps({k: v for k, v in sim.items() if k not in ("stderr_tail",)}, default=str))
+    out = RESULTS if not args.chunk else RESULTS.with_name("fuzz_chunked.json")
+    out.write_text(json.dumps(record, indent=2, default=str) + "\n")
     if sim["stderr_tail"]:
         print(sim["stderr_tail"])
     print(json.dumps(station))
-    print(f"wrote {RESULTS.relative_to(REPO)}")
+    print(f"wrote {out.relative_to(REPO)}")
 
 
 if __name__ == "__main__":

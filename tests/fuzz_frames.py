@@ -58,6 +58,7 @@ COMMANDS = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_SERVO, 
 COMMAND_MESSAGES = ("COMMAND_LONG", "COMMAND_INT")
 SYNC_COMMAND = mavlink.MAV_CMD_REQUEST_MESSAGE
 SYNC_MESSAGE = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+SYNC_BYTES = 100_000  # at most this much fuzz in flight between two syncs (kernel buffers ~200 kB)
 
 
 def _classes() -> dict[str, type]:
@@ -297,11 +298,18 @@ class SimFuzz:
     def run(self, fuzzer: FrameFuzzer, count: int, sync_every: int = 250) -> dict:
         started = time.monotonic()
         answered = True
+        sent = unsynced_bytes = 0
         for i in range(count):
             _, datagram = fuzzer.datagram()
             self.send(i % 2, datagram)
+            sent += 1
+            unsynced_bytes += len(datagram)
             self.drain()
-            if (i + 1) % sync_every == 0:
+            # Sync every `sync_every` datagrams, and before the simulator's receive buffers could
+            # overflow (a few 60 kB datagrams fill one): a datagram the kernel drops is neither
+            # counted nor answered, and the accounting here would be off.
+            if (i + 1) % sync_every == 0 or unsynced_bytes > SYNC_BYTES:
+                unsynced_bytes = 0
                 answered = self.sync()
                 if not answered:
                     break
@@ -323,7 +331,8 @@ class SimFuzz:
         code, summary, stderr = self.stop()
         counters = (summary or {}).get("counters", {})
         return {
-            "datagrams": count, "kinds": dict(fuzzer.counts), "fuzz_wall_s": round(fuzz_s, 2),
+            "datagrams": count, "datagrams_sent": sent, "kinds": dict(fuzzer.counts),
+            "fuzz_wall_s": round(fuzz_s, 2),
             "still_answering": answered, "exit_code": code, "traceback": "Traceback" in stderr,
             "stderr_tail": stderr[-1500:] if code != 0 or "Traceback" in stderr else "",
             "expected_bad_frames": self.expected_bad,

@@ -228,12 +228,23 @@ def test_a_stream_of_garbage_never_moves_the_estimate():
     assert same_estimate(a, b, b.vehicle_time_s)
 
 
-def test_a_timestamp_a_few_seconds_ahead_does_not_blind_the_filter():
-    a, b = pair()
-    a.feed(attitude(10_000 + 4_500, 0.0, 0.0))  # 4.5 s ahead: inside the 5 s skew allowance
-    continue_both(a, b, 10_000, 13_000)
-    assert a.ekf.counters["heading_stale"] == b.ekf.counters["heading_stale"]
+@pytest.mark.parametrize("bad", [
+    attitude(10_000 + 4_500, 0.0, 0.0),
+    global_position(10_000 + 4_500, 16.5, 0.0),
+    local_position(10_000 + 4_500, 16.5, 0.0),
+], ids=["attitude", "global_position_int", "local_position_ned"])
+def test_a_timestamp_a_few_seconds_ahead_does_not_blind_the_filter(bad):
+    """4.5 s ahead: inside the 5 s skew allowance but beyond the EKF's 2 s window. It must not
+    move the filter's clock (which would make the next seconds of real telemetry stale)."""
+    source = "local_position_ned" if bad.get_type() == "LOCAL_POSITION_NED" else "global_position_int"
+    a, b = pair(source)
+    a.feed(bad)
+    continue_both(a, b, 10_000, 13_000, source=source)
+    for kind in ("heading", "yaw_rate", "velocity", "position"):
+        assert a.ekf.counters[f"{kind}_stale"] == b.ekf.counters[f"{kind}_stale"], kind
     assert a.vehicle_time_s == pytest.approx(b.vehicle_time_s)
+    est_a, est_b = a.ekf.estimate(12.9), b.ekf.estimate(12.9)
+    assert abs(est_a.north - est_b.north) < 0.05 and abs(est_a.east - est_b.east) < 0.05
 
 
 # ------------------------------------------------------------------ config errors
@@ -283,3 +294,14 @@ def test_a_bad_override_is_a_config_error_naming_key_and_file(tmp_path, override
 def test_every_profile_name_loads():
     for name in ("sim", "ardupilot-rover", "ardusub", "px4"):
         assert load_config(None, [f"profile.name={name}"]).profile.name == name
+
+
+def test_one_old_stamp_is_refused_but_a_whole_stream_from_the_past_is_a_reboot():
+    a, _ = pair()
+    a.feed(attitude(1_000))  # one replayed old message: refused, the clock stays
+    assert not a.rebooted and a.vehicle_time_ms >= 9_900
+    for t_ms in range(2_000, 3_000, 100):  # ten in a row: the vehicle restarted its clock
+        a.feed(attitude(t_ms))
+    assert a.rebooted
+    a.feed(attitude(3_000))
+    assert a.vehicle_time_ms == 3_000  # and the new clock is followed from now on
