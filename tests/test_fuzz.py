@@ -72,10 +72,6 @@ def test_manual_control_for_another_system_is_refused(tmp_path):
     assert summary["counters"].get("wrong_target", 0) == 1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "vehicle_sim/endpoint.py report_counters puts the raw counts into SYS_STATUS errors_count1/2 "
-    "(uint16, vehicle_sim/telemetry.py sys_status): past 65535 bad frames (or refused inputs) packing "
-    "SYS_STATUS raises struct.error and the simulator exits 1. Found by benchmarks/fuzz_endpoints.py"))
 def test_more_than_65535_bad_frames_do_not_crash_the_simulator(tmp_path):
     fuzz = SimFuzz(tmp_path)
     junk = b"\xfe" + bytes(8)  # a zero-length MAVLink 1 HEARTBEAT with a wrong CRC, 13332 per datagram

@@ -50,3 +50,19 @@ def test_up_names_the_process_that_failed(tmp_path):
               "--run-dir", str(tmp_path / "run"), "--set", "link.system_id=42")
     assert done.returncode == 1
     assert "learner" in done.stderr and "arm refused" in done.stderr
+
+
+def test_a_seeded_run_with_the_simulated_trainer_is_the_same_run_after_run(tmp_path):
+    runs = []
+    for name in ("first", "second"):
+        run_dir = tmp_path / name
+        done = up(tmp_path, "--agent", "dqnhe", "--trainer", "simulated", "--episodes", "2",
+                  "--run-dir", str(run_dir), "--set", "agent.seed=3", "--set", "episode.seed=3",
+                  "--set", "trainer.seed=3")
+        assert done.returncode == 0, done.stderr[-3000:]
+        with open(run_dir / "metrics.csv") as f:
+            metrics = [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in csv.DictReader(f)]
+        feedback = [{k: v for k, v in json.loads(line).items() if k != "wall_time"}
+                    for line in (run_dir / "human_feedback.jsonl").read_text().splitlines()]
+        runs.append((metrics, feedback))
+    assert runs[0][1] and runs[0] == runs[1]  # however the three processes were scheduled

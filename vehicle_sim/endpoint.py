@@ -210,6 +210,10 @@ class VehicleEndpoint:
     def handle(self, msg: Any) -> None:
         kind = msg.get_type()
         src = msg.get_srcSystem()
+        if src == self.sim.controller_system_id and self.last_controller_heartbeat is not None:
+            # any frame from the controller proves it alive: a lossy link that drops two
+            # heartbeats in a row must not trip the failsafe while lockstep frames keep coming
+            self.last_controller_heartbeat = time.monotonic()
         if kind == "HEARTBEAT":
             if src == self.sim.controller_system_id:
                 self.last_controller_heartbeat = time.monotonic()
@@ -454,8 +458,9 @@ class VehicleEndpoint:
         """STATUSTEXT + log line when the bad-input counters changed since the last report."""
         self._count_signing_refusals()
         refused = sum(self.counters[k] for k in REFUSED_COUNTERS)
-        self.telemetry.error_counts = (self.counters["bad_datagram"] + self.counters["parser_error"],
-                                       refused, self.counters["failsafe"], 0)
+        uint16 = 0xFFFF  # SYS_STATUS errors_count* are uint16: saturate, never overflow the packer
+        self.telemetry.error_counts = (min(uint16, self.counters["bad_datagram"] + self.counters["parser_error"]),
+                                       min(uint16, refused), min(uint16, self.counters["failsafe"]), 0)
         current = dict(self.counters)
         if current == self._reported_counters:
             return
