@@ -11,6 +11,7 @@ answered with COMMAND_ACK DENIED / UNSUPPORTED.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import select
@@ -74,6 +75,7 @@ class VehicleEndpoint:
         self.last_reset_id: int | None = None
         self.frame_cache: list[bytes] = []  # datagrams of the last lockstep frame, for resends
         self._capturing = False
+        self._bundle: list[bytes] | None = None  # frames waiting to go out as one datagram
         self._stop = False
         self._reported_counters: dict[str, int] = {}
 
@@ -83,11 +85,27 @@ class VehicleEndpoint:
         if msg is None:
             return
         frame = pack(self.mav, msg)
-        for link in self.links:
-            link.write(frame)
         self.tlog.write(frame)
         if self._capturing:
             self.frame_cache.append(frame)
+        if self._bundle is not None:
+            self._bundle.append(frame)
+            return
+        for link in self.links:
+            link.write(frame)
+
+    @contextlib.contextmanager
+    def one_datagram(self):
+        """Everything emitted inside goes out as one datagram per link: a lockstep step's
+        telemetry and its ack then arrive together or not at all (and cost one wake-up)."""
+        self._bundle = []
+        try:
+            yield self._bundle
+        finally:
+            data, self._bundle = b"".join(self._bundle), None
+            if data:
+                for link in self.links:
+                    link.write(data)
 
     def _open_recorder(self, config: Config):
         """The sim's part of the run's rerun recording (events), when a recording id is set."""
@@ -335,7 +353,10 @@ class VehicleEndpoint:
             self.counters["unsupported_command"] += 1
             self.ack(msg.command, UNSUPPORTED, msg, self.world.step_count)
             return
-        frame, rudder = p[0], p[1]
+        with self.one_datagram() as bundle:
+            self._sim_step(msg, p[0], p[1], bundle)
+
+    def _sim_step(self, msg: Any, frame: float, rudder: float, bundle: list[bytes]) -> None:
         if frame == self.world.step_count + 1:
             if math.isfinite(rudder):
                 if not -1.0 <= rudder <= 1.0:
@@ -351,9 +372,7 @@ class VehicleEndpoint:
                 self._capturing = False
         elif frame == self.world.step_count:
             self.counters["step_resent"] += 1
-            for datagram in self.frame_cache:
-                for link in self.links:
-                    link.write(datagram)
+            bundle.extend(self.frame_cache)  # byte for byte what the step sent the first time
         else:
             if frame >= 0:  # frame -1 is the documented "which step are you at?" query
                 self.counters["step_out_of_order"] += 1
