@@ -57,7 +57,7 @@ sys.path.insert(0, str(REPO))
 CONFIG = REPO / "configs" / "line.yaml"
 RESULTS = REPO / "benchmarks" / "results" / "training.json"
 LEARNING_STARTS = 200
-WORKERS = ["ours", "ours_no_tlog", "sb3", "loop_no_update", "env_only", "whatif_numpy_update"]
+WORKERS = ["ours", "ours_no_tlog", "ours_no_recording", "sb3", "loop_no_update", "env_only", "whatif_numpy_update"]
 
 
 def machine() -> dict:
@@ -254,6 +254,8 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
         prof.dump_stats(profile)
     done = agent.steps
     side = ("whatif_numpy_update" if numpy_update else "ours") if train else "loop_no_update"
+    if "recording.enabled=false" in overrides:
+        side += "_no_recording"
     return {"side": side if tlog else side + "_no_tlog", "steps": done, "pinned": pinned, "episodes": episode,
             "updates": agent.updates, "wall_s": t1 - t0, "steps_per_s": done / (t1 - t0),
             "train_steps_per_s": (done - LEARNING_STARTS) / (t1 - marks["train"]), **cpu.per_step(done),
@@ -429,6 +431,8 @@ def main() -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
                    help="extra config override for both sides (e.g. path.length_m=60)")
     p.add_argument("--ours-no-tlog", action="store_true", help="add the row ours_no_tlog")
+    p.add_argument("--ours-no-recording", action="store_true",
+                   help="add the row ours_no_recording (recording.enabled=false: no rerun recording)")
     p.add_argument("--decompose", action="store_true",
                    help="add rows loop_no_update (our loop, no gradient steps) and env_only (the gym env, "
                         "random actions): the shared loop cost, to split each side's step into loop + learning")
@@ -448,6 +452,8 @@ def main() -> int:
         elif args.worker == "env_only":
             out = worker_env_only(args.steps, args.seed, args.overrides, pinned=args.pin)
         else:
+            if args.worker == "ours_no_recording":
+                args.overrides = [*args.overrides, "recording.enabled=false"]
             out = worker_ours(args.steps, args.seed, args.overrides, not args.worker.endswith("_no_tlog"),
                               args.profile_out, train=args.worker != "loop_no_update", pinned=args.pin,
                               numpy_update=args.worker == "whatif_numpy_update")
@@ -456,6 +462,7 @@ def main() -> int:
 
     started = datetime.datetime.now(datetime.timezone.utc)
     sides = ["ours", "sb3"] + (["ours_no_tlog"] if args.ours_no_tlog else []) + \
+        (["ours_no_recording"] if args.ours_no_recording else []) + \
         (["loop_no_update", "env_only"] if args.decompose else []) + (["whatif_numpy_update"] if args.whatif else [])
     runs: dict[str, list[dict]] = {s: [] for s in sides}
     for r in range(args.repeats):

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
+import tempfile
+import time
 
 from learner.experiment import episodes_to_converge
 
@@ -45,3 +50,51 @@ def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_
     assert episodes_to_converge([(5, 1.0), (10, 1.1), (15, 1.2)]) == 5
     assert episodes_to_converge([(5, 12.0), (10, 11.0), (15, 10.0)]) is None  # never good enough
     assert episodes_to_converge([(5, 1.0)]) is None
+
+
+def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
+    """`--backend ray`: each job (its own three-process stack) runs on a worker of a local Ray
+    instance that this test starts (in its own process group) and stops by that group."""
+    port = free_tcp_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # AF_UNIX paths must stay under 108 bytes
+    head = subprocess.Popen([sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block",
+                             f"--port={port}", "--num-cpus=2", "--include-dashboard=false", f"--temp-dir={temp}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not port_open(port):
+            assert head.poll() is None and time.monotonic() < deadline, "ray head did not start"
+            time.sleep(0.5)
+        out = tmp_path / "exp"
+        done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--tasks", "line",
+                               "--agents", "dqne", "dqnhe", "--backend", "ray", "--address", f"127.0.0.1:{port}",
+                               "--out", str(out)], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=900, env=env)
+        assert done.returncode == 0, done.stderr[-3000:]
+        summary = json.loads(done.stdout.strip().splitlines()[-1])
+        assert summary["backend"] == "ray" and summary["jobs"] == 2
+        for agent in ("dqne", "dqnhe"):
+            assert (out / "runs" / f"line__{agent}__seed0" / "done.json").exists()
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)  # the head and the raylets it started, nothing else
+        try:
+            head.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def port_open(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
