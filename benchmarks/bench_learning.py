@@ -20,8 +20,10 @@ Convergence, precisely (one rule for every run):
   converged  "episodes to converge" = the first e_k such that |m(e_j) - L| <= tol for every
              j >= k (it gets within tolerance of the final level and stays there).
 
-A run whose final level is bad still "converges" (to something bad): read the episodes together
-with the final figures. Final figures: the greedy evaluation at the last episode E: mean |d| and
+A run whose final level is bad still "converges" (to something bad), and a run whose last
+evaluation is off its final level does not converge at all (None: "not within E episodes"): read
+the episodes together with the final figures. Secondary figure: the first evaluation point whose
+m is within 0.5 m of LOS+PID's on the same fixed starts ("first good greedy policy"). Final figures: the greedy evaluation at the last episode E: mean |d| and
 the RMS of the true cross-track error (simulator ground truth; mean over the 3 starts of each
 episode's RMS). Baselines on the same task: `auv-sil follow --controller los-pid --episodes 5`
 (its own random starts from episode.seed 0, the number the CLI gives) and LOS+PID from the
@@ -234,7 +236,15 @@ def baseline_fixed_starts(overrides: list[str], work: Path) -> dict:
 
 
 # --------------------------------------------------------------------------- summary
-def summarise(runs: list[dict]) -> dict:
+def first_good(run: dict, good_m: float | None) -> int | None:
+    """First evaluation point whose mean |d| is within 0.5 m of LOS+PID's on the same starts."""
+    if good_m is None:
+        return None
+    return next((e["episode"] for e in run["evals"] if e["mean_abs_d_m"] <= good_m + 0.5), None)
+
+
+def summarise(runs: list[dict], baseline: dict | None = None) -> dict:
+    good_m = (baseline or {}).get("fixed_starts", {}).get("mean_abs_d_m")
     out = {}
     for preset in sorted({r["preset"] for r in runs}):
         rs = sorted((r for r in runs if r["preset"] == preset), key=lambda r: r["seed"])
@@ -242,14 +252,16 @@ def summarise(runs: list[dict]) -> dict:
         out[preset] = {
             "seeds": [r["seed"] for r in rs],
             "episodes_to_converge": [r["episodes_to_converge"] for r in rs],
-            "episodes_to_converge_median": statistics.median(conv) if conv else None,
-            "episodes_to_converge_range": [min(conv), max(conv)] if conv else None,
+            "converged_runs": f"{len(conv)}/{len(rs)}",
+            "episodes_to_converge_median_of_converged": statistics.median(conv) if conv else None,
+            "episodes_to_converge_range_of_converged": [min(conv), max(conv)] if conv else None,
             "final_level_m": [r["final_level_m"] for r in rs],
             "final_eval_mean_abs_d_m_median": round(statistics.median(r["final_eval_mean_abs_d_m"] for r in rs), 4),
             "final_eval_rms_cross_track_m": [r["final_eval_rms_cross_track_m"] for r in rs],
             "final_eval_rms_cross_track_m_median": round(statistics.median(r["final_eval_rms_cross_track_m"] for r in rs), 4),
             "final_evals_all_path_end": sum(all(t == "path_end" for t in r["final_eval_terminations"]) for r in rs),
             "best_eval_mean_abs_d_m_median": round(statistics.median(r["best_eval_mean_abs_d_m"] for r in rs), 4),
+            "first_eval_within_0.5m_of_los_pid": [first_good(r, good_m) for r in rs],
             "wall_s_total": round(sum(r["wall_s"] for r in rs), 1),
         }
     return out
@@ -268,7 +280,14 @@ def main() -> int:
     p.add_argument("--no-baseline", action="store_true", help="skip the LOS+PID baseline runs")
     p.add_argument("--fresh", action="store_true", help="discard runs already in the results file")
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--resummarise", action="store_true", help="only recompute the summary of the results file")
     args = p.parse_args()
+    if args.resummarise:
+        result = json.loads(args.out.read_text())
+        result["summary"] = summarise(result["runs"], result.get("baseline"))
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(json.dumps(result["summary"]))
+        return 0
     if args.quick:
         if args.seeds == p.get_default("seeds"):
             args.seeds = [0, 1]
@@ -314,18 +333,18 @@ def main() -> int:
                       file=sys.stderr, flush=True)
                 result["date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
                 result["runs"] = sorted(runs.values(), key=lambda r: (r["preset"], r["seed"]))
-                result["summary"] = summarise(result["runs"])
+                result["summary"] = summarise(result["runs"], result.get("baseline"))
                 args.out.parent.mkdir(parents=True, exist_ok=True)
                 args.out.write_text(json.dumps(result, indent=2) + "\n")  # after every run: partial results survive
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if "runs" not in result:
         result["runs"] = sorted(runs.values(), key=lambda r: (r["preset"], r["seed"]))
-        result["summary"] = summarise(result["runs"]) if runs else {}
+        result["summary"] = summarise(result["runs"], result.get("baseline")) if runs else {}
         args.out.write_text(json.dumps(result, indent=2) + "\n")
     base = result.get("baseline", {})
     print(json.dumps({"command": "bench_learning", "results": str(args.out),
-                      "summary": {k: {kk: v[kk] for kk in ("episodes_to_converge", "episodes_to_converge_median",
+                      "summary": {k: {kk: v[kk] for kk in ("episodes_to_converge", "converged_runs",
                                                             "final_eval_rms_cross_track_m_median")}
                                   for k, v in result["summary"].items()},
                       "los_pid_rms_follow": base.get("follow", {}).get("rms_cross_track_m"),

@@ -5,8 +5,9 @@ Both sides train over the live MAVLink lockstep loop against a real `auv-sil sim
 subprocess (tlog off in the simulator), on configs/line.yaml, with the same learning problem:
 
   ours   learner.training.Learner (what `auv-sil learn --agent dqne` runs), driven episode by
-         episode through `Learner.run_episode` until the step budget is reached; its bridge writes
-         learner.tlog like a real run does (tlog off: --ours-no-tlog adds the row `ours_no_tlog`).
+         episode through `Learner.run_episode` until the step budget is reached, as shipped: its
+         bridge writes learner.tlog and it writes its rerun recording part (recording.enabled
+         defaults to true) like a real run does.
   sb3    stable_baselines3.DQN("MlpPolicy") on learner.gym_env.AuvPathFollowingEnv (the same
          bridge, features, reward and termination).
 
@@ -19,11 +20,26 @@ design (each side as its users run it): ours uses the config's `agent.preset` (d
 one more forward pass per update), acts with a numpy copy of the weights, and decays epsilon
 per episode; SB3 decays epsilon linearly over the budget (exploration_fraction 1.0).
 
-Figures (medians over --repeats; the sides alternate within a repeat, each in a fresh worker
+Figures (medians over --repeats; the rows alternate within a repeat, each in a fresh worker
 process with its own simulator): env steps/s over the whole budget (`steps_per_s`) and over the
 training phase only (`train_steps_per_s`: from step learning_starts to the end, the headline),
-and the ratio ours / sb3. `--profile` cProfiles one extra run of ours (and of sb3) and prints
-where a step's time goes, grouped by part. Writes benchmarks/results/training.json.
+CPU time per step of the learner process (all threads) and of the simulator, and the ratio
+ours / sb3. Other rows:
+
+  --ours-no-recording  ours_no_recording: ours with recording.enabled=false (no rerun recording)
+  --ours-no-tlog       ours_no_tlog: ours without the bridge's learner.tlog
+  --decompose          loop_no_update: our loop with the gradient step switched off; env_only:
+                       the Gymnasium env alone with random actions. learning cost per step =
+                       (side's step) - (its loop), and an estimate of ours with the update
+                       overlapped with the simulator's step: 1 / max(loop, learning).
+  --whatif             whatif_numpy_update: our loop with DQNAgent.update replaced, benchmark side
+                       only, by the identical update in numpy (`NumpyUpdate`; matches torch to
+                       ~1e-7 over 50 updates), to size that suggestion.
+  --pin                every worker and its simulator pinned to one core.
+
+`--profile` cProfiles one extra run of ours and of sb3 and prints where a step's time goes,
+grouped by part (self time); results/training.json keeps the groups, cumulative times of the
+key functions and the top of the tottime listing. Writes benchmarks/results/training.json.
 
     /tmp/venv/bin/python benchmarks/bench_training.py --steps 3000 --repeats 5 --profile
 """
@@ -39,6 +55,7 @@ import math
 import os
 import platform
 import pstats
+import shutil
 import signal
 import socket
 import statistics
@@ -250,6 +267,7 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
             except subprocess.TimeoutExpired:
                 os.kill(sim.pid, signal.SIGKILL)
                 sim.wait()
+    shutil.rmtree(tmp, ignore_errors=True)  # run dir: learner.tlog, the .rrd part
     if prof:
         prof.dump_stats(profile)
     done = agent.steps
@@ -369,6 +387,7 @@ GROUPS = [  # (group, path fragment or function name), first match wins
     ("agent acting (numpy forward)", ("learner/dqn.py",)),
     ("training loop (rest)", ("learner/training.py", "learner/credit.py", "autopilot_bridge/episodes.py")),
     ("stable-baselines3 (rest)", ("stable_baselines3/",)),
+    ("rerun recording (auv_sil/recording.py + rerun)", ("auv_sil/recording.py", "rerun")),
     ("gym env wrapper", ("learner/gym_env.py", "gymnasium/")),
     ("numpy", ("numpy/",)),
 ]
@@ -384,6 +403,8 @@ def group_of(filename: str, name: str) -> str:
             return "MAVLink wait for the simulator (select)"
         if "torch" in name or "_C." in name:
             return GROUPS[0][0]
+        if "rerun" in name:
+            return "rerun recording (auv_sil/recording.py + rerun)"
         return "builtins (other)"
     return "other"
 
@@ -521,10 +542,12 @@ def main() -> int:
             prof_path = str(tmp / f"{side}.prof")
             res = run_worker(side, args.steps, args.seed, args.overrides, profile=prof_path, pinned=args.pin)
             result["profile"][side] = {"run": res, **profile_report(prof_path, res["steps"])}
+            os.unlink(prof_path)
             print(f"\n== profile {side}: {result['profile'][side]['us_per_step']} us/step (profiled)",
                   file=sys.stderr)
             for g, t in result["profile"][side]["self_time_by_part_us_per_step"].items():
                 print(f"  {t:8.1f} us  {result['profile'][side]['self_time_by_part_pct'][g]:5.1f}%  {g}", file=sys.stderr)
+        shutil.rmtree(tmp, ignore_errors=True)
     line = {"command": "bench_training", "ours_train_steps_per_s": summary["ours"]["train_steps_per_s"],
             "sb3_train_steps_per_s": summary["sb3"]["train_steps_per_s"], "ratio": round(ratio, 2),
             "target_met": ratio >= 1.5, "results": None if args.no_write else str(RESULTS.relative_to(REPO))}

@@ -207,7 +207,8 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str
         for job in jobs:
             evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"]))
                      for r in read_csv(plan.out / "runs" / job.name / "eval.csv")]
-            rms = [float(r["eval_rms_cross_track_m"]) for r in read_csv(plan.out / "runs" / job.name / "eval.csv")]
+            rms = [float(r["eval_rms_cross_track_m"]) for r in read_csv(plan.out / "runs" / job.name / "eval.csv")
+                   if r["eval_rms_cross_track_m"] != ""]
             converge.append(episodes_to_converge(evals))
             if rms:
                 final_rms.append(statistics.fmean(rms[-2:]))

@@ -223,7 +223,8 @@ class Learner:
                    for i, pose in enumerate(poses, start=1)]
         row = {"episode": self.episode,
                "eval_mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
-               "eval_rms_cross_track_m": round(float(np.mean([r["rms_cross_track_m"] or 0.0 for r in results])), 4),
+               # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
+               "eval_rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
                "eval_terminations": " ".join(r["termination"] for r in results)}
         path = self.run_dir / "eval.csv"
         new_file = not path.exists()
@@ -345,6 +346,11 @@ class Learner:
         if self.station is not None:
             self.station.close()
         self.bridge.close()
+
+
+def _mean_or_blank(values: list[float | None]) -> float | str:
+    known = [v for v in values if v is not None]
+    return round(float(np.mean(known)), 4) if known else ""
 
 
 TRACK = ["time_s", "north", "east", "est_north", "est_east", "d", "rudder_rad"]
