@@ -50,6 +50,8 @@ import sys
 import time
 from pathlib import Path
 
+from machine_info import machine  # noqa: E402  (benchmarks/ is sys.path[0])
+
 os.environ.setdefault("MAVLINK20", "1")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,18 +90,6 @@ WINDOW_STEPS = 3000  # 5 minutes at 0.1 s
 
 
 # --------------------------------------------------------------------------- helpers
-def machine() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "platform": platform.platform(), "loadavg_at_start": list(os.getloadavg())}
-
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -57,6 +57,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine_info import machine as _machine  # noqa: E402  (benchmarks/ is sys.path[0])
+
 os.environ.setdefault("MAVLINK20", "1")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,18 +67,6 @@ CONFIG = REPO / "configs" / "line.yaml"
 RESULTS = REPO / "benchmarks" / "results" / "learning.json"
 EVAL_STARTS = 3
 
-
-def machine() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "platform": platform.platform()}
 
 
 def free_udp_port() -> int:
@@ -311,7 +301,7 @@ def main() -> int:
     commands = previous.get("commands", [])
     commands.append("python benchmarks/bench_learning.py " + " ".join(sys.argv[1:]))
     work = Path(tempfile.mkdtemp(prefix="bench-learning-"))
-    result = {"benchmark": "learning", "setup": key, "machine": machine(), "commands": commands,
+    result = {"benchmark": "learning", "setup": key, "machine": _machine(with_load=False), "commands": commands,
               "convergence_rule": "first greedy-evaluation point e_k with |m(e_j) - L| <= max(0.1 L, 0.5 m) "
                                   "for all j >= k; m = mean over 3 fixed starts of mean |d|; "
                                   "L = median of m over the last 3 evaluation points"}

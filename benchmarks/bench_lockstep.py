@@ -44,6 +44,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine_info import machine as _machine  # noqa: E402  (benchmarks/ is sys.path[0])
+
 os.environ.setdefault("MAVLINK20", "1")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,18 +60,6 @@ ACK_ID = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 
 
 # --------------------------------------------------------------------------- helpers
-def machine() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "platform": platform.platform()}
-
 
 def pin_core() -> int:
     return min(os.sched_getaffinity(0))
@@ -760,7 +750,7 @@ def main(argv: list[str] | None = None) -> int:
     results = {m: measure(m == "pinned", args.steps, args.repeats, args.warmup, args.whatif) for m in modes}
     print_table(results, period_s)
     report = {
-        "benchmark": "lockstep", "date": started.isoformat(timespec="seconds"), "machine": machine(),
+        "benchmark": "lockstep", "date": started.isoformat(timespec="seconds"), "machine": _machine(with_load=False),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "steps": args.steps, "repeats": args.repeats, "warmup": args.warmup, "overrides": args.overrides,
         "control_period_s": period_s, "results": {},

@@ -25,7 +25,8 @@ from pathlib import Path
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_lockstep import (REPO, BareController, Pinning, machine, rudder_of, start_sim,  # noqa: E402
+from machine_info import machine  # noqa: E402
+from bench_lockstep import (REPO, BareController, Pinning, rudder_of, start_sim,  # noqa: E402
                             stop_process)
 
 RESULTS = REPO / "benchmarks" / "results" / "sim_memory.json"
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     per_1e5 = (last["rss_mb"] - warm["rss_mb"]) / max(1, last["step"] - warm["step"]) * 1e5 \
         if last["step"] > warm["step"] else math.nan
     result = {
-        "benchmark": "sim_memory", "date": started.isoformat(timespec="seconds"), "machine": machine(),
+        "benchmark": "sim_memory", "date": started.isoformat(timespec="seconds"), "machine": machine(with_load=False),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "steps": args.steps, "sample_every": args.sample_every, "episode_steps": args.episode_steps,
         "pinned": args.pin, "samples": samples,

@@ -65,6 +65,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine_info import machine  # noqa: E402  (benchmarks/ is sys.path[0])
+
 import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -76,18 +78,6 @@ RESULTS = REPO / "benchmarks" / "results" / "training.json"
 LEARNING_STARTS = 200
 WORKERS = ["ours", "ours_no_tlog", "ours_no_recording", "sb3", "loop_no_update", "env_only", "whatif_numpy_update"]
 
-
-def machine() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
-            "platform": platform.platform(), "loadavg_at_start": list(os.getloadavg())}
 
 
 def free_udp_port() -> int:
