@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, connect, mavlink, pack, read_messages
+from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, companion_heartbeat, connect, mavlink, pack, read_messages
 from auv_sil.sections.link import LinkConfig
 from auv_sil import signing
 from auv_sil.signing import load_key
@@ -116,9 +116,7 @@ class VehicleLink:
         now = time.monotonic()
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
-            self.send(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavlink.MAV_STATE_ACTIVE, 3))
+            self.send(companion_heartbeat())
 
     def poll(self, timeout_s: float = 0.0) -> list[Any]:
         """Every message that arrives within timeout_s (returns early once something came)."""

@@ -49,6 +49,12 @@ def pack(mav: mavlink.MAVLink, msg) -> bytes:
     return frame
 
 
+def companion_heartbeat() -> mavlink.MAVLink_heartbeat_message:
+    """The heartbeat of the companion computer (learner, on both its links)."""
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+
+
 def encoder(system_id: int, component_id: int) -> mavlink.MAVLink:
     """A MAVLink 2 packer with its own sequence numbers (no file: call msg.pack(encoder))."""
     mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)

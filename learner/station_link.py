@@ -13,7 +13,7 @@ from typing import Any
 
 from auv_sil import feedback
 from auv_sil import signing
-from auv_sil.mav import connect, mavlink, pack, read_messages
+from auv_sil.mav import companion_heartbeat, connect, mavlink, pack, read_messages
 from auv_sil.signing import load_key
 from auv_sil.sections.trainer import TrainerConfig
 
@@ -56,9 +56,7 @@ class StationLink:
         now = time.monotonic()
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
-            self.send(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavlink.MAV_STATE_ACTIVE, 3))
+            self.send(companion_heartbeat())
         import select
         if timeout_s > 0:
             readable, _, _ = select.select([self.conn.fd], [], [], timeout_s)
