@@ -148,6 +148,10 @@ def spawn_viewer(cfg: Any, url: str | None = None, stream: rr.RecordingStream | 
     return url
 
 
+MARKER_RADIUS = 1.2
+"""Radius of a human-reward marker in the 2D scene, m."""
+
+
 def scene_xy(north: float, east: float) -> list[float]:
     """Scene coordinates of a local NED point: x = east, y = -north (north up on screen)."""
     return [float(east), -float(north)]
@@ -278,6 +282,13 @@ class _Columns:
                 lengths = {len(v) for v in values}  # equal lengths: one array, converted at once
                 strips = np.asarray(values, dtype=np.float32) if len(lengths) == 1 else values
                 columns = rr.LineStrips2D.columns(strips=strips)
+            elif kind == "marker":  # (position, color, label)
+                columns = rr.Points2D.columns(
+                    positions=np.asarray([v[0] for v in values], dtype=np.float32),
+                    colors=[v[1] for v in values], labels=[v[2] for v in values],
+                    radii=np.full(len(values), MARKER_RADIUS, dtype=np.float32))
+            elif kind == "text":  # (text, level)
+                columns = rr.TextLog.columns(text=[v[0] for v in values], level=[v[1] for v in values])
             else:  # arrow: (origin, vector)
                 pairs = np.asarray(values, dtype=np.float32)
                 columns = rr.Arrows2D.columns(origins=pairs[:, 0], vectors=pairs[:, 1])
@@ -288,10 +299,10 @@ class Recorder:
     """Logs one process's share of the run's recording. Every method is a no-op when disabled.
 
     Use `Recorder.open(...)`; close it (or use it as a context manager) to flush the file.
-    Per-step data (`log_step`, `log_truth`, `log_estimate`, `log_los`, `log_scalar`) is stamped
-    with the current timelines (`set_time`) and sent in columns of up to `recording.batch_steps`
-    rows, at the latest `recording.flush_tick_s` after it was logged; events, human rewards and
-    episode ends go out at once.
+    Per-step data (`log_step`, `log_truth`, `log_estimate`, `log_los`, `log_scalar`) and human
+    rewards (at the moment they judge) are sent in columns of up to `recording.batch_steps`
+    rows, at the latest `recording.flush_tick_s` after they were logged; events and episode
+    ends go out at once.
     """
 
     def __init__(self, stream: rr.RecordingStream | None, cfg: Any, role: str,
@@ -419,9 +430,10 @@ class Recorder:
             else:
                 self.stream.disable_timeline(name)
 
-    def _add(self, entity: str, kind: str, value: Any) -> None:
+    def _add(self, entity: str, kind: str, value: Any, now: dict[str, float | int] | None = None) -> None:
+        """Queue one row at the current timelines (or at `now`) for the next send_columns."""
         columns = self._columns
-        columns.add(entity, kind, self._now, value)
+        columns.add(entity, kind, self._now if now is None else now, value)
         if columns.flush_due():
             columns.send(self.stream)
 
@@ -544,19 +556,19 @@ class Recorder:
                          note: str = "") -> None:
         """A human reward: a sample of `plots/human_reward` and a text line at the vehicle time it
         judges (`time_s`), and a marker in the scene at `position` (north, east) when given."""
-        stream = self.stream
-        if stream is None:
+        if self.stream is None:
             return
-        changed = self._at(time_s, step, episode)
-        stream.log("plots/human_reward", rr.Scalars(float(value)))
-        color = COLORS["good"] if value > 0 else COLORS["bad"]
+        now = dict(self._now)  # the judged moment, not the current step (batched like a step)
+        for name, stamp in (("sim_time", time_s), ("step", step), ("episode", episode)):
+            if stamp is not None:
+                now[name] = int(stamp) if TIMELINES[name] == "sequence" else float(stamp)
+        self._add("plots/human_reward", "scalar", float(value), now)
         if position is not None:
-            stream.log("world/human_reward", rr.Points2D([scene_xy(*position)], colors=[color], radii=[1.2],
-                                                         labels=[f"{value:+.1f}"]))
+            color = COLORS["good"] if value > 0 else COLORS["bad"]
+            self._add("world/human_reward", "marker", (scene_xy(*position), color, f"{value:+.1f}"), now)
         when = f" at t={time_s:.1f}s" if time_s is not None else ""
-        stream.log(self._events, rr.TextLog(f"human reward {value:+.2f}{when}" + (f": {note}" if note else ""),
-                                            level=rr.TextLogLevel.INFO))
-        self._back(changed)
+        self._add(self._events, "text", (f"human reward {value:+.2f}{when}" + (f": {note}" if note else ""),
+                                         "INFO"), now)
 
     def log_episode_end(self, episode: int, mean_abs_d: float, *, env_return: float | None = None,
                         steps: int | None = None, termination: str = "", step: int | None = None,

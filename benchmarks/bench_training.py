@@ -32,9 +32,6 @@ ours / sb3. Other rows:
                        the Gymnasium env alone with random actions. learning cost per step =
                        (side's step) - (its loop), and an estimate of ours with the update
                        overlapped with the simulator's step: 1 / max(loop, learning).
-  --whatif             whatif_numpy_update: our loop with DQNAgent.update replaced, benchmark side
-                       only, by the identical update in numpy (`NumpyUpdate`; matches torch to
-                       ~1e-7 over 50 updates), to size that suggestion.
   --pin                every worker and its simulator pinned to one core.
 
 `--profile` cProfiles one extra run of ours and of sb3 and prints where a step's time goes,
@@ -76,7 +73,7 @@ sys.path.insert(0, str(REPO))
 CONFIG = REPO / "configs" / "line.yaml"
 RESULTS = REPO / "benchmarks" / "results" / "training.json"
 LEARNING_STARTS = 200
-WORKERS = ["ours", "ours_no_tlog", "ours_no_recording", "sb3", "loop_no_update", "env_only", "whatif_numpy_update"]
+WORKERS = ["ours", "ours_no_tlog", "ours_no_recording", "sb3", "loop_no_update", "env_only"]
 
 
 
@@ -91,81 +88,6 @@ def base_overrides(seed: int) -> list[str]:
             f"agent.learning_starts={LEARNING_STARTS}", "agent.batch_size=64", "agent.train_every=1",
             "agent.hidden_sizes=[64, 64]", "agent.learning_rate=0.001", "agent.gamma=0.95",
             "agent.target_update_steps=200", "agent.replay_capacity=100000"]
-
-
-# --------------------------------------------------------------------------- what-if: a numpy update
-class NumpyUpdate:
-    """What-if (benchmark side only): DQNAgent.update done in numpy instead of torch.
-
-    The same algorithm as learner/dqn.py for an MLP with ReLU: uniform replay minibatch, target
-    network hard-copied every target_update_steps updates, Double DQN or plain max targets, Huber
-    (delta 1) or MSE, global grad-norm clipping, Adam (PyTorch's defaults: betas 0.9/0.999, eps
-    1e-8, bias correction). It trains the agent's numpy acting weights in place, so acting sees
-    every update without the per-update torch -> numpy copy. For tiny tensors (2-64-64-7, batch 64)
-    torch's per-op dispatch dominates; numpy's per-op cost is a few microseconds."""
-
-    def __init__(self, agent):
-        from learner.dqn import numpy_weights
-
-        self.agent, self.cfg = agent, agent.cfg
-        self.W = agent._acting_weights = numpy_weights(agent.q_network)
-        self.T = [(w.copy(), b.copy()) for w, b in self.W]
-        self.m = [[np.zeros_like(w), np.zeros_like(b)] for w, b in self.W]
-        self.v = [[np.zeros_like(w), np.zeros_like(b)] for w, b in self.W]
-        self.t = 0
-        self.rows = np.arange(self.cfg.batch_size)
-
-    @staticmethod
-    def forward(P, x, keep=False):
-        hs = [x]
-        for w, b in P[:-1]:
-            x = np.maximum(x @ w + b, 0.0)
-            hs.append(x)
-        q = x @ P[-1][0] + P[-1][1]
-        return (q, hs) if keep else q
-
-    def __call__(self):
-        cfg, agent = self.cfg, self.agent
-        if len(agent.replay) < max(cfg.learning_starts, cfg.batch_size):
-            return None
-        batch = agent.replay.sample(cfg.batch_size, agent.reward_source)
-        rows = self.rows
-        next_t = self.forward(self.T, batch.next_states)
-        if cfg.double_dqn:
-            next_v = next_t[rows, self.forward(self.W, batch.next_states).argmax(1)]
-        else:
-            next_v = next_t.max(1)
-        y = batch.rewards + cfg.gamma * next_v * (1.0 - batch.dones)
-        q, hs = self.forward(self.W, batch.states, keep=True)
-        err = q[rows, batch.actions] - y
-        g = np.zeros_like(q)
-        g[rows, batch.actions] = (np.clip(err, -1.0, 1.0) if cfg.loss == "huber" else 2.0 * err) / len(rows)
-        grads = []
-        for li in range(len(self.W) - 1, -1, -1):
-            grads.append((hs[li].T @ g, g.sum(0)))
-            if li:
-                g = (g @ self.W[li][0].T) * (hs[li] > 0)
-        grads.reverse()
-        scale = 1.0
-        if cfg.max_grad_norm > 0:
-            norm = math.sqrt(sum(float((gw * gw).sum() + (gb * gb).sum()) for gw, gb in grads))
-            scale = min(1.0, cfg.max_grad_norm / (norm + 1e-6))
-        self.t += 1
-        c1, c2 = 1 - 0.9 ** self.t, 1 - 0.999 ** self.t
-        for (w, b), (gw, gb), mm, vv in zip(self.W, grads, self.m, self.v):
-            for j, (p, gp) in enumerate(((w, gw), (b, gb))):
-                if scale != 1.0:
-                    gp = gp * scale
-                mm[j] *= 0.9
-                mm[j] += 0.1 * gp
-                vv[j] *= 0.999
-                vv[j] += 0.001 * gp * gp
-                p -= cfg.learning_rate * (mm[j] / c1) / (np.sqrt(vv[j] / c2) + 1e-8)
-        agent.updates += 1
-        if agent.updates % cfg.target_update_steps == 0:
-            self.T = [(w.copy(), b.copy()) for w, b in self.W]
-        a = np.abs(err)
-        return float(np.where(a < 1.0, 0.5 * err * err, a - 0.5).mean() if cfg.loss == "huber" else (err * err).mean())
 
 
 # --------------------------------------------------------------------------- workers (child processes)
@@ -201,7 +123,7 @@ def pin(enabled: bool, *pids: int) -> None:
 
 
 def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile: str | None,
-                train: bool = True, pinned: bool = False, numpy_update: bool = False) -> dict:
+                train: bool = True, pinned: bool = False) -> dict:
     from auv_sil.config import dump_config, load_config
     from auv_sil.tlog import TlogWriter
     from learner.training import Learner
@@ -219,8 +141,6 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
                             "--log-level", "WARNING"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pin(pinned, sim.pid)
     agent = learner.agent
-    if numpy_update:
-        agent.update = NumpyUpdate(agent)  # update_if_due calls self.update()
     marks: dict[str, float] = {}
     update_if_due = agent.update_if_due if train else (lambda: None)
 
@@ -261,7 +181,7 @@ def worker_ours(steps: int, seed: int, overrides: list[str], tlog: bool, profile
     if prof:
         prof.dump_stats(profile)
     done = agent.steps
-    side = ("whatif_numpy_update" if numpy_update else "ours") if train else "loop_no_update"
+    side = "ours" if train else "loop_no_update"
     if "recording.enabled=false" in overrides:
         side += "_no_recording"
     return {"side": side if tlog else side + "_no_tlog", "steps": done, "pinned": pinned, "episodes": episode,
@@ -448,9 +368,6 @@ def main() -> int:
                    help="add rows loop_no_update (our loop, no gradient steps) and env_only (the gym env, "
                         "random actions): the shared loop cost, to split each side's step into loop + learning")
     p.add_argument("--pin", action="store_true", help="pin each worker and its simulator to one core")
-    p.add_argument("--whatif", action="store_true",
-                   help="add the row whatif_numpy_update: our loop with DQNAgent.update replaced, benchmark side, "
-                        "by the same update in numpy (NumpyUpdate), to size that suggestion")
     p.add_argument("--profile", action="store_true", help="cProfile one extra run of each side")
     p.add_argument("--no-write", action="store_true", help="do not write benchmarks/results/training.json")
     p.add_argument("--worker", choices=WORKERS, help=argparse.SUPPRESS)
@@ -466,15 +383,14 @@ def main() -> int:
             if args.worker == "ours_no_recording":
                 args.overrides = [*args.overrides, "recording.enabled=false"]
             out = worker_ours(args.steps, args.seed, args.overrides, not args.worker.endswith("_no_tlog"),
-                              args.profile_out, train=args.worker != "loop_no_update", pinned=args.pin,
-                              numpy_update=args.worker == "whatif_numpy_update")
+                              args.profile_out, train=args.worker != "loop_no_update", pinned=args.pin)
         print(json.dumps(out))
         return 0
 
     started = datetime.datetime.now(datetime.timezone.utc)
     sides = ["ours", "sb3"] + (["ours_no_tlog"] if args.ours_no_tlog else []) + \
         (["ours_no_recording"] if args.ours_no_recording else []) + \
-        (["loop_no_update", "env_only"] if args.decompose else []) + (["whatif_numpy_update"] if args.whatif else [])
+        (["loop_no_update", "env_only"] if args.decompose else [])
     runs: dict[str, list[dict]] = {s: [] for s in sides}
     for r in range(args.repeats):
         order = sides if r % 2 == 0 else sides[::-1]  # alternate, so drift in machine load hits both

@@ -1,10 +1,16 @@
 """DQN agents of the paper: DQNE (environment reward), DQNH (human reward), DQNHE (both, summed).
 
-One algorithm, read top to bottom: the Q-network, acting (epsilon-greedy, with a numpy copy of
-the weights because a numpy forward of one state is ~7x faster than torch), the TD update with a
-hard-copied target network, the episode-based epsilon schedule, and checkpoints that resume
+One algorithm, read top to bottom: the Q-network (an MLP), acting (epsilon-greedy), the TD update
+with a hard-copied target network, the episode-based epsilon schedule, and checkpoints that resume
 bit-identically. The three agents differ only in which replay reward column they learn from
 (`AgentConfig.kind`); `AgentConfig.preset` picks paper DQN or Double DQN + Huber + clipping.
+
+The network lives in numpy (float32), forward, backward and Adam included. For a 2-64-64-7 MLP
+and batches of 64, torch's per-operation dispatch costs more than the arithmetic: the same update
+in numpy is ~4x faster (benchmarks/README.md, bench_training.py). torch still draws the initial
+weights (nn.Linear's init, so a seed gives the same network as a torch DQN would) and is the
+oracle in tests/test_dqn.py, which checks the numpy update against torch's autograd + Adam.
+`DQNAgent.q_network` exports the current weights as a torch module.
 
 The caller (the training loop) owns the environment:
 
@@ -26,18 +32,21 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from learner.replay import ReplayBuffer
 
 if TYPE_CHECKING:  # only a type here; importing sections before auv_sil.config is circular
     from auv_sil.sections.agent import AgentConfig
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: numpy network and Adam state (1 held torch state_dicts)
+
+Params = list[tuple[np.ndarray, np.ndarray]]
+"""(W, b) per linear layer, W as (in, out) so that a layer is x @ W + b; float32."""
 
 
 class QNetwork(nn.Module):
-    """MLP from a state to one Q-value per discrete rudder action."""
+    """The MLP as a torch module: draws the initial weights and is what `DQNAgent.q_network`
+    exports."""
 
     def __init__(self, state_dim: int, n_actions: int, hidden_sizes: tuple[int, ...] = (64, 64)):
         super().__init__()
@@ -53,27 +62,105 @@ class QNetwork(nn.Module):
         return self.network(x)
 
 
-def numpy_weights(q_network: QNetwork) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(W, b) per linear layer, W as (in, out) so that a forward pass is x @ W + b."""
-    linears = [m for m in q_network.network if isinstance(m, nn.Linear)]
-    return [
-        (m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in linears
-    ]
+def params_of(module: QNetwork) -> Params:
+    """A torch QNetwork's weights as numpy Params (copied)."""
+    linears = [m for m in module.network if isinstance(m, nn.Linear)]
+    return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in linears]
 
 
-def numpy_forward(weights: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
-    """The Q-network's forward pass in numpy (ReLU between layers)."""
-    for W, b in weights[:-1]:
+def module_of(params: Params) -> QNetwork:
+    """Numpy Params as a torch QNetwork (copied)."""
+    sizes = [W.shape for W, _ in params]
+    module = QNetwork(sizes[0][0], sizes[-1][1], tuple(out for _, out in sizes[:-1]))
+    linears = [m for m in module.network if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        for m, (W, b) in zip(linears, params):
+            m.weight.copy_(torch.from_numpy(W.T))
+            m.bias.copy_(torch.from_numpy(b))
+    return module
+
+
+def copy_params(params: Params) -> Params:
+    return [(W.copy(), b.copy()) for W, b in params]
+
+
+def forward(params: Params, x: np.ndarray) -> np.ndarray:
+    """Q-values: the MLP's forward pass (ReLU between layers)."""
+    for W, b in params[:-1]:
         x = np.maximum(x @ W + b, 0.0)
-    W, b = weights[-1]
+    W, b = params[-1]
     return x @ W + b
+
+
+def forward_keeping_inputs(params: Params, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Q-values and each layer's input (what backward needs)."""
+    inputs = [x]
+    for W, b in params[:-1]:
+        x = np.maximum(x @ W + b, 0.0)
+        inputs.append(x)
+    W, b = params[-1]
+    return x @ W + b, inputs
+
+
+def backward(params: Params, inputs: list[np.ndarray], grad_q: np.ndarray) -> Params:
+    """d loss / d params, given d loss / d Q-values and forward_keeping_inputs' inputs."""
+    grads: Params = []
+    grad = grad_q
+    for layer in range(len(params) - 1, -1, -1):
+        grads.append((inputs[layer].T @ grad, grad.sum(axis=0)))
+        if layer:  # through the ReLU: its output is the next layer's input
+            grad = (grad @ params[layer][0].T) * (inputs[layer] > 0)
+    grads.reverse()
+    return grads
+
+
+class Adam:
+    """torch.optim.Adam with its defaults (betas 0.9 / 0.999, eps 1e-8, no weight decay), its
+    arithmetic in the same order, updating Params in place."""
+
+    BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
+
+    def __init__(self, params: Params, learning_rate: float):
+        self.learning_rate = learning_rate
+        self.step_count = 0
+        self.first_moment = [np.zeros_like(p) for layer in params for p in layer]
+        self.second_moment = [np.zeros_like(p) for layer in params for p in layer]
+
+    def step(self, params: Params, grads: Params) -> None:
+        self.step_count += 1
+        bias_correction1 = 1 - self.BETA1 ** self.step_count
+        bias_correction2_sqrt = math.sqrt(1 - self.BETA2 ** self.step_count)
+        step_size = self.learning_rate / bias_correction1
+        flat_params = [p for layer in params for p in layer]
+        flat_grads = [g for layer in grads for g in layer]
+        for p, g, m, v in zip(flat_params, flat_grads, self.first_moment, self.second_moment):
+            m *= self.BETA1
+            m += (1 - self.BETA1) * g
+            v *= self.BETA2
+            v += (1 - self.BETA2) * g * g
+            p -= step_size * m / (np.sqrt(v) / bias_correction2_sqrt + self.EPS)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"step_count": self.step_count, "first_moment": [m.copy() for m in self.first_moment],
+                "second_moment": [v.copy() for v in self.second_moment]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.step_count = int(state["step_count"])
+        self.first_moment = [np.array(m, dtype=np.float32) for m in state["first_moment"]]
+        self.second_moment = [np.array(v, dtype=np.float32) for v in state["second_moment"]]
+
+
+def clip_global_norm(grads: Params, max_norm: float) -> Params:
+    """torch.nn.utils.clip_grad_norm_: scale all gradients by min(1, max_norm / (norm + 1e-6))."""
+    norm = math.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for layer in grads for g in layer))
+    scale = np.float32(min(1.0, max_norm / (norm + 1e-6)))
+    return [(gW * scale, gb * scale) for gW, gb in grads]
 
 
 class DQNAgent:
     """A DQN agent over `state_dim`-dimensional states and the config's rudder action set."""
 
     def __init__(self, cfg: AgentConfig, state_dim: int):
-        torch.set_num_threads(1)  # one state per step, tiny batches: threads only add overhead
         self.cfg = cfg = cfg.resolved()
         self.state_dim = state_dim
         self.n_actions = len(cfg.rudder_actions_deg)
@@ -86,21 +173,30 @@ class DQNAgent:
 
         with torch.random.fork_rng(devices=[]):  # seed the init without touching global state
             torch.manual_seed(cfg.seed)
-            self.q_network = QNetwork(state_dim, self.n_actions, cfg.hidden_sizes)
-        self.target_network = QNetwork(state_dim, self.n_actions, cfg.hidden_sizes)
-        self.target_network.load_state_dict(self.q_network.state_dict())
-        self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=cfg.learning_rate)
-        self._acting_weights = numpy_weights(self.q_network)
+            self.params = params_of(QNetwork(state_dim, self.n_actions, cfg.hidden_sizes))
+        self.target_params = copy_params(self.params)
+        self.optimizer = Adam(self.params, cfg.learning_rate)
+        self._batch_rows = np.arange(cfg.batch_size)
 
         self.steps = 0  # transitions observed
         self.updates = 0  # gradient steps taken
         self.last_q_mean: float | None = None  # mean Q(s, a) of the last batch, for charts
 
+    @property
+    def q_network(self) -> QNetwork:
+        """The online network's current weights as a torch module (a copy: for export, tests)."""
+        return module_of(self.params)
+
+    @property
+    def target_network(self) -> QNetwork:
+        """The target network's current weights as a torch module (a copy)."""
+        return module_of(self.target_params)
+
     # ---- acting ---------------------------------------------------------------------------
 
     def q_values(self, state: Any) -> np.ndarray:
         """Q-values of one state (n_actions,) or a batch (n, n_actions), current weights."""
-        return numpy_forward(self._acting_weights, np.asarray(state, dtype=np.float32))
+        return forward(self.params, np.asarray(state, dtype=np.float32))
 
     def greedy_action(self, state: Any) -> int:
         """The action with the largest Q-value (evaluation)."""
@@ -149,86 +245,111 @@ class DQNAgent:
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
         batch = self.replay.sample(cfg.batch_size, self.reward_source)
-        states = torch.from_numpy(batch.states)
-        actions = torch.from_numpy(batch.actions)
-        rewards = torch.from_numpy(batch.rewards)
-        next_states = torch.from_numpy(batch.next_states)
-        dones = torch.from_numpy(batch.dones)
+        rows = self._batch_rows
 
-        with torch.no_grad():
-            next_q_target = self.target_network(next_states)
-            if cfg.double_dqn:  # online network picks a', target network values it
-                next_actions = self.q_network(next_states).argmax(dim=1, keepdim=True)
-                next_value = next_q_target.gather(1, next_actions).squeeze(1)
-            else:
-                next_value = next_q_target.max(dim=1).values
-            td_target = rewards + cfg.gamma * next_value * (1.0 - dones)
-
-        q_taken = self.q_network(states).gather(1, actions.unsqueeze(1)).squeeze(1)
-        if cfg.loss == "mse":
-            loss = F.mse_loss(q_taken, td_target)
+        next_q_target = forward(self.target_params, batch.next_states)
+        if cfg.double_dqn:  # online network picks a', target network values it
+            next_value = next_q_target[rows, forward(self.params, batch.next_states).argmax(axis=1)]
         else:
-            loss = F.smooth_l1_loss(q_taken, td_target)
+            next_value = next_q_target.max(axis=1)
+        td_target = batch.rewards + cfg.gamma * next_value * (1.0 - batch.dones)
 
-        self.optimizer.zero_grad()
-        loss.backward()
+        q, inputs = forward_keeping_inputs(self.params, batch.states)
+        q_taken = q[rows, batch.actions]
+        error = q_taken - td_target
+        grad_q = np.zeros_like(q)
+        if cfg.loss == "mse":
+            loss = float(np.mean(error * error))
+            grad_q[rows, batch.actions] = 2.0 * error / len(rows)
+        else:  # Huber with delta 1 (torch's smooth_l1_loss, beta 1)
+            magnitude = np.abs(error)
+            loss = float(np.mean(np.where(magnitude < 1.0, 0.5 * error * error, magnitude - 0.5)))
+            grad_q[rows, batch.actions] = np.clip(error, -1.0, 1.0) / len(rows)
+
+        grads = backward(self.params, inputs, grad_q)
         if cfg.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(self.q_network.parameters(), cfg.max_grad_norm)
-        self.optimizer.step()
+            grads = clip_global_norm(grads, cfg.max_grad_norm)
+        self.optimizer.step(self.params, grads)
         self.updates += 1
 
         if self.updates % cfg.target_update_steps == 0:
-            self.target_network.load_state_dict(self.q_network.state_dict())
-        self._acting_weights = numpy_weights(self.q_network)
-        self.last_q_mean = float(q_taken.detach().mean())
-        return float(loss.detach())
+            self.target_params = copy_params(self.params)
+        self.last_q_mean = float(q_taken.mean())
+        return loss
 
     # ---- checkpoints ----------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
         """A snapshot (copied) of everything that decides future actions and losses."""
-        return copy.deepcopy({
+        return {
             "format": CHECKPOINT_FORMAT,
             "state_dim": self.state_dim,
             "n_actions": self.n_actions,
-            "q_network": self.q_network.state_dict(),
-            "target_network": self.target_network.state_dict(),
+            "q_network": [p.copy() for layer in self.params for p in layer],
+            "target_network": [p.copy() for layer in self.target_params for p in layer],
             "optimizer": self.optimizer.state_dict(),
             "replay": self.replay.state_dict(),
-            "rng_state": self.rng.bit_generator.state,
-            "torch_rng_state": torch.get_rng_state(),
+            "rng_state": copy.deepcopy(self.rng.bit_generator.state),
             "steps": self.steps,
             "updates": self.updates,
             "last_q_mean": self.last_q_mean,
-        })
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a `state_dict()` snapshot into an agent built with the same config."""
         if state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"unknown checkpoint format {state.get('format')!r}")
+            raise ValueError(f"checkpoint format {state.get('format')!r} is not this version's "
+                             f"({CHECKPOINT_FORMAT}); it was written by another auv-sil version")
         if (state["state_dim"], state["n_actions"]) != (self.state_dim, self.n_actions):
             raise ValueError(
                 f"checkpoint is for state_dim={state['state_dim']} n_actions={state['n_actions']}, "
                 f"this agent has state_dim={self.state_dim} n_actions={self.n_actions}"
             )
-        self.q_network.load_state_dict(state["q_network"])
-        self.target_network.load_state_dict(state["target_network"])
+        shapes = [p.shape for layer in self.params for p in layer]
+        stored = [tuple(p.shape) for p in state["q_network"]]
+        if stored != shapes:
+            raise ValueError(f"checkpoint network has layer shapes {stored}, this agent {shapes}")
+        self.params = paired(state["q_network"])
+        self.target_params = paired(state["target_network"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay.load_state_dict(state["replay"])
-        self.rng.bit_generator.state = state["rng_state"]
-        torch.set_rng_state(state["torch_rng_state"])
+        self.rng.bit_generator.state = copy.deepcopy(state["rng_state"])
         self.steps, self.updates = int(state["steps"]), int(state["updates"])
         self.last_q_mean = state["last_q_mean"]
-        self._acting_weights = numpy_weights(self.q_network)
 
     def save(self, path: str | Path) -> None:
         """Write a checkpoint that `torch.load(path)` reads with its safe default (weights_only)."""
-        state = self.state_dict()
-        state["replay"] = {
-            k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state["replay"].items()
-        }
-        torch.save(state, path)
+        torch.save(as_tensors(self.state_dict()), path)
 
     def load(self, path: str | Path) -> None:
         """Restore a checkpoint written by `save`."""
-        self.load_state_dict(torch.load(path, weights_only=True))
+        self.load_state_dict(as_arrays(torch.load(path, weights_only=True)))
+
+
+def paired(flat: list[Any]) -> Params:
+    """[W0, b0, W1, b1, ...] as float32 Params (copied)."""
+    arrays = [np.array(p, dtype=np.float32) for p in flat]
+    return list(zip(arrays[0::2], arrays[1::2]))
+
+
+def as_tensors(value: Any) -> Any:
+    """numpy arrays inside nested dicts/lists as torch tensors (torch.load's weights_only reads
+    tensors, not numpy arrays)."""
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(value)
+    if isinstance(value, dict):
+        return {k: as_tensors(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [as_tensors(v) for v in value]
+    return value
+
+
+def as_arrays(value: Any) -> Any:
+    """The inverse of as_tensors."""
+    if isinstance(value, torch.Tensor):
+        return value.numpy()
+    if isinstance(value, dict):
+        return {k: as_arrays(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [as_arrays(v) for v in value]
+    return value

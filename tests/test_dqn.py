@@ -104,6 +104,49 @@ def test_update_computes_the_preset_loss(preset):
     assert agent.update() == pytest.approx(float(expected), rel=1e-5)
 
 
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_numpy_update_matches_torch_autograd_and_adam(preset):
+    """The numpy forward/backward/clip/Adam against torch doing the same update on the same
+    minibatches: losses and weights agree after 60 updates, target copies included."""
+    cfg = agent_config(f"agent.preset={preset}", learning_starts=32, batch_size=32, target_update_steps=20,
+                       max_grad_norm=0.5 if preset == "improved" else 0.0)  # small: clipping is active
+    agent = DQNAgent(cfg, state_dim=3)
+    online, target = agent.q_network, agent.target_network  # torch copies of the initial weights
+    optimizer = torch.optim.Adam(online.parameters(), lr=cfg.learning_rate)
+    batches = []
+    sample = agent.replay.sample
+    agent.replay.sample = lambda *args: batches.append(sample(*args)) or batches[-1]
+    rng = np.random.default_rng(3)
+    for _ in range(32):
+        agent.observe(rng.normal(size=3), int(rng.integers(7)), float(rng.normal()), rng.normal(size=3),
+                      bool(rng.random() < 0.1))
+    resolved = agent.cfg
+    for update in range(1, 61):
+        loss = agent.update()
+        b = batches[-1]
+        states, next_states = torch.from_numpy(b.states), torch.from_numpy(b.next_states)
+        with torch.no_grad():
+            next_q = target(next_states)
+            if resolved.double_dqn:
+                next_value = next_q.gather(1, online(next_states).argmax(1, keepdim=True)).squeeze(1)
+            else:
+                next_value = next_q.max(1).values
+            y = torch.from_numpy(b.rewards) + resolved.gamma * next_value * (1 - torch.from_numpy(b.dones))
+        q_taken = online(states).gather(1, torch.from_numpy(b.actions).unsqueeze(1)).squeeze(1)
+        torch_loss = F.mse_loss(q_taken, y) if resolved.loss == "mse" else F.smooth_l1_loss(q_taken, y)
+        optimizer.zero_grad()
+        torch_loss.backward()
+        if resolved.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_(online.parameters(), resolved.max_grad_norm)
+        optimizer.step()
+        if update % resolved.target_update_steps == 0:
+            target.load_state_dict(online.state_dict())
+        assert loss == pytest.approx(float(torch_loss.detach()), rel=1e-4, abs=1e-6), f"update {update}"
+    for ours, theirs in ((agent.q_network, online), (agent.target_network, target)):
+        for a, b in zip(ours.parameters(), theirs.parameters()):
+            np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=1e-4, atol=1e-5)
+
+
 def test_no_update_before_learning_starts_then_a_loss():
     agent = DQNAgent(agent_config(learning_starts=100, batch_size=32), state_dim=2)
     for k in range(99):
