@@ -122,9 +122,12 @@ class StationLink:
         self.send(mavlink.MAVLink_named_value_int_message(stamp_ms, feedback.ACK.encode(), int(result)))
 
     def status(self, stamp_ms: int, values: dict[str, float]) -> None:
-        """Publish a step's status stamped with its vehicle time (time_boot_ms)."""
-        for name, value in values.items():
-            self.send(mavlink.MAVLink_named_value_float_message(stamp_ms, name.encode(), float(value)))
+        """Publish a step's status stamped with its vehicle time (time_boot_ms), all its
+        NAMED_VALUE_FLOATs in one datagram: one sendto and one wake-up of the station per step
+        instead of ten (MAVLink parsers read a datagram as a byte stream of frames)."""
+        self.conn.write(b"".join(
+            pack(self.mav, mavlink.MAVLink_named_value_float_message(stamp_ms, name.encode(), float(value)))
+            for name, value in values.items()))
 
     def wait_heard(self, timeout_s: float) -> bool:
         """Wait until the station has said something (a udpin endpoint cannot send before)."""
