@@ -252,6 +252,26 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> None:
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
+def learning_curves(plan: Plan, task: str, agent: str, column: str) -> dict[int, list[float]]:
+    """seed -> the per-episode values of a metrics.csv column, for the paper jobs (no label)."""
+    curves = {}
+    for job in plan.jobs:
+        if job.task == task and job.agent == agent and not job.label:
+            values = [float(r[column]) for r in read_csv(plan.out / "runs" / job.name / "metrics.csv")]
+            if values:
+                curves[job.seed] = values
+    return curves
+
+
+def curve_band(curves: dict[int, list[float]]) -> tuple[list[int], list[float], list[float]]:
+    """Episodes 1..n (n: the shortest curve), the mean over seeds and its 95% CI half-width (0
+    where one seed gives none)."""
+    n = min(len(c) for c in curves.values())
+    stats_ = [mean_ci([c[i] for c in curves.values()]) for i in range(n)]
+    return (list(range(1, n + 1)), [s[0] for s in stats_],
+            [0.0 if math.isnan(s[1]) else s[1] for s in stats_])
+
+
 def plot(plan: Plan) -> list[Path]:
     """The paper's figures: trajectories, tracking error and cumulative reward with 95% CI."""
     import matplotlib
@@ -292,16 +312,10 @@ def plot(plan: Plan) -> list[Path]:
                  [a for a in agents if a in ("dqne", "dqnhe")])):
             fig, ax = plt.subplots(figsize=(7, 4.5))
             for agent in subset:
-                curves = [[float(r[column]) for r in read_csv(plan.out / "runs" / j.name / "metrics.csv")]
-                          for j in jobs if j.agent == agent]
-                curves = [c for c in curves if c]
+                curves = learning_curves(plan, task, agent, column)
                 if not curves:
                     continue
-                n = min(len(c) for c in curves)
-                stats_ = [mean_ci([c[i] for c in curves]) for i in range(n)]
-                mean = [s[0] for s in stats_]
-                half = [0.0 if math.isnan(s[1]) else s[1] for s in stats_]
-                episodes = list(range(1, n + 1))
+                episodes, mean, half = curve_band(curves)
                 ax.plot(episodes, mean, label=f"{agent.upper()} (n={len(curves)})")
                 ax.fill_between(episodes, [m - h for m, h in zip(mean, half)],
                                 [m + h for m, h in zip(mean, half)], alpha=0.2)
@@ -332,7 +346,7 @@ def paper_plan(out: Path, tasks: list[str], agents: list[str], seeds: int, episo
 ABLATIONS: dict[str, tuple[str, list[Any]]] = {
     "feedback": ("trainer.feedback_probability", [0.1, 0.3, 1.0]),
     "error": ("trainer.error_rate", [0.0, 0.1, 0.3]),
-    "delay": ("trainer.delay_s", [0.2, 1.0, 4.0]),
+    "delay": ("trainer.delay_fixed_s", [0.2, 1.0, 4.0]),  # with the default step credit
     "current": ("current.speed", [0.0, 0.2, 0.5]),
 }
 
@@ -353,7 +367,11 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None) 
             baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes)
     rows = summarize(plan, baselines)
     write_table(rows, plan.out)
-    figures = plot(plan) if not any(j.label for j in plan.jobs) else []
+    figures = []
+    if not any(j.label for j in plan.jobs):
+        from learner.experiment_rerun import record_figures
+
+        figures = plot(plan) + [record_figures(plan)]
     return {"command": "experiment", "out": str(plan.out), "jobs": len(results),
             "workers": workers, "backend": backend, "wall_time_s": round(time.monotonic() - started, 1),
             "summary": str(plan.out / "summary.md"), "figures": [str(f) for f in figures],

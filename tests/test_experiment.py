@@ -12,7 +12,11 @@ import sys
 import tempfile
 import time
 
-from learner.experiment import episodes_to_converge
+import pytest
+from rerun.chunk import RrdReader
+
+from auv_sil.config import load_config
+from learner.experiment import ABLATIONS, config_file, episodes_to_converge
 
 
 def test_quick_experiment_produces_every_artefact(tmp_path):
@@ -37,6 +41,13 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
     assert "| line | los-pid (baseline) |" in (out / "summary.md").read_text()
+    entities = {chunk.entity_path: chunk.num_rows for chunk in RrdReader(out / "experiment.rrd").stream()}
+    for task in ("line", "sinusoid"):
+        for agent in ("dqne", "dqnh", "dqnhe"):
+            assert entities.get(f"/{task}/tracking_error/{agent}/mean") == 4  # one row per episode
+            assert f"/{task}/trajectories/{agent}/episode_1" in entities
+        assert f"/{task}/cumulative_reward/dqnhe/ci95_high" in entities
+        assert f"/{task}/trajectories/path" in entities
     # a second run finds every job done and redoes nothing
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.csv")}
     again = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
@@ -50,6 +61,14 @@ def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_
     assert episodes_to_converge([(5, 1.0), (10, 1.1), (15, 1.2)]) == 5
     assert episodes_to_converge([(5, 12.0), (10, 11.0), (15, 10.0)]) is None  # never good enough
     assert episodes_to_converge([(5, 1.0)]) is None
+
+
+@pytest.mark.parametrize("name", sorted(ABLATIONS))
+def test_every_ablation_level_is_a_valid_config_that_changes_its_key(name):
+    key, values = ABLATIONS[name]
+    section, field = key.split(".")
+    loaded = [getattr(getattr(load_config(config_file("line"), [f"{key}={v}"]), section), field) for v in values]
+    assert loaded == values
 
 
 def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
