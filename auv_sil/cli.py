@@ -255,6 +255,8 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--ablation", choices=["feedback", "error", "delay", "current"],
                    help="DQNHE on the line over one trainer/current parameter instead of the paper sweep")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs in parallel")
+    p.add_argument("--progress-every", type=float, default=30.0, metavar="S",
+                   help="print the sweep's progress (episodes done, rate, ETA) every S seconds")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", help="Ray cluster address (--backend ray)")
     p.add_argument("--out", default="experiments/paper", help="output directory")
@@ -280,7 +282,9 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
     else:
         plan = paper_plan(out, args.tasks, args.agents, args.seeds,
                           {"line": args.episodes_line, "sinusoid": args.episodes_sinusoid}, args.eval_every)
-    return run(plan, args.workers, args.backend, args.address)
+    if not args.progress_every > 0:
+        raise BadInput(f"--progress-every must be > 0 s, got {args.progress_every}")
+    return run(plan, args.workers, args.backend, args.address, args.progress_every)
 
 
 def _replay_parser(sub: Any) -> None:

@@ -6,7 +6,10 @@ tests/test_fuzz.py (tests/fuzz_frames.py). Writes benchmarks/results/fuzz.json.
 What is checked: the simulator still answers (a REQUEST_MESSAGE round trip every --sync-every
 datagrams), exits 0 on SIGINT with no traceback, counts every bad frame that read_messages finds in
 the datagrams (summary counters and SYS_STATUS errors_count1), and acks every command addressed to
-it. `--chunk N` restarts the simulator every N datagrams (writes fuzz_chunked.json), to fuzz
+it, with no datagram dropped by the kernel at a full receive buffer (`kernel_drops`, Linux
+/proc/net/udp). When it stops answering, `stalled_in` says where it sleeps in the kernel. The
+simulator's stdout/stderr go to files (a pipe nobody reads fills after ~35 s of its log and blocks
+it: that, not the simulator, ended the first one-simulator run). `--chunk N` restarts the simulator every N datagrams (writes fuzz_chunked.json), to fuzz
 past a crash that ends a single run. `--with-known-bugs` also lets the generator send what the test suite keeps out of the random
 stream (huge SET_MESSAGE_INTERVAL intervals, a known crash).
 
@@ -26,8 +29,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "benchmarks"))
 
 from fuzz_frames import FrameFuzzer, SimFuzz  # noqa: E402
+from machine_info import machine  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "fuzz.json"
 
@@ -59,6 +64,7 @@ def main() -> None:
                         help="a fresh simulator every N datagrams (0: one simulator for all)")
     args = parser.parse_args()
     chunk = args.chunk or args.count
+    started, started_s, info = datetime.datetime.now(datetime.timezone.utc), time.monotonic(), machine()
     runs = []
     for start in range(0, args.count, chunk):
         with tempfile.TemporaryDirectory() as tmp:
@@ -69,7 +75,7 @@ def main() -> None:
         run["seed"] = seed
         run["ok"] = bool(run["still_answering"] and run["exit_code"] == 0 and not run["traceback"]
                          and run["counted_bad_frames"] == run["expected_bad_frames"]
-                         and run["acks"] == run["expected_acks"])
+                         and run["acks"] == run["expected_acks"] and not any(run["kernel_drops"].values()))
         runs.append(run)
         print(json.dumps({k: v for k, v in run.items() if k not in ("stderr_tail", "sim_counters", "kinds")},
                          default=str), flush=True)
@@ -79,11 +85,13 @@ def main() -> None:
         "expected_bad_frames": sum(r["expected_bad_frames"] for r in runs),
         "counted_bad_frames": sum(r["counted_bad_frames"] or 0 for r in runs),
         "expected_acks": sum(r["expected_acks"] for r in runs), "acks": sum(r["acks"] for r in runs),
+        "kernel_drops": {k: sum(r["kernel_drops"][k] for r in runs) for k in ("simulator", "harness")},
         "fuzz_wall_s": round(sum(r["fuzz_wall_s"] for r in runs), 2), "runs": runs,
         "stderr_tail": "".join(r["stderr_tail"] for r in runs)}
     station = station_run(args.station_count, args.seed) if args.station_count else None
-    record = {"benchmark": "fuzz", "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    record = {"benchmark": "fuzz", "date": started.isoformat(timespec="seconds"), "machine": info,
               "command": "python benchmarks/fuzz_endpoints.py " + " ".join(sys.argv[1:]),
+              "wall_s": round(time.monotonic() - started_s, 1),
               "simulator": sim, "station": station}
     RESULTS.parent.mkdir(exist_ok=True)
     out = RESULTS if not args.chunk else RESULTS.with_name("fuzz_chunked.json")

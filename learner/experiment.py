@@ -23,6 +23,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -126,11 +127,24 @@ def run_baseline(task: str, out: Path, episodes: int) -> dict[str, Any]:
     return summary
 
 
-def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None = None) -> list[dict[str, Any]]:
-    """Run every job, `workers` at a time, with a progress line per finished job."""
+def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None = None,
+          progress_every_s: float = 30.0) -> list[dict[str, Any]]:
+    """Run every job, `workers` at a time, with a progress line per finished job and, every
+    `progress_every_s`, one over the whole sweep (episodes done, rate, ETA)."""
     plan.out.mkdir(parents=True, exist_ok=True)
-    if backend == "ray":
-        return _sweep_ray(plan, address)
+    stop = threading.Event()
+    monitor = threading.Thread(target=_report_progress, args=(plan, progress_every_s, stop), daemon=True)
+    monitor.start()
+    try:
+        if backend == "ray":
+            return _sweep_ray(plan, address)
+        return _sweep_local(plan, workers)
+    finally:
+        stop.set()
+        monitor.join()
+
+
+def _sweep_local(plan: Plan, workers: int) -> list[dict[str, Any]]:
     results: list[dict[str, Any]] = []
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -139,11 +153,33 @@ def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None 
             job = futures[future]
             result = future.result()
             results.append(result)
-            elapsed = time.monotonic() - started
-            eta = elapsed / n * (len(plan.jobs) - n)
             print(f"[{n}/{len(plan.jobs)}] {job.name} done ({result['wall_s']:.0f} s); "
-                  f"elapsed {elapsed / 60:.1f} min, eta {eta / 60:.1f} min", file=sys.stderr, flush=True)
+                  f"elapsed {(time.monotonic() - started) / 60:.1f} min", file=sys.stderr, flush=True)
     return results
+
+
+def episodes_done(plan: Plan) -> int:
+    """Training episodes finished so far over all jobs (rows of their metrics.csv)."""
+    done = 0
+    for job in plan.jobs:
+        try:
+            with open(plan.out / "runs" / job.name / "metrics.csv") as f:
+                done += max(sum(1 for _ in f) - 1, 0)
+        except FileNotFoundError:
+            pass
+    return done
+
+
+def _report_progress(plan: Plan, every_s: float, stop: threading.Event) -> None:
+    total = sum(job.episodes for job in plan.jobs)
+    started, at_start = time.monotonic(), episodes_done(plan)
+    while not stop.wait(every_s):
+        done = episodes_done(plan)
+        elapsed = time.monotonic() - started
+        rate = (done - at_start) / elapsed  # episodes per second, this session's
+        eta = f"eta {(total - done) / rate / 60:.1f} min" if rate > 0 else "eta unknown"
+        print(f"sweep: {done}/{total} episodes ({100 * done / total:.0f}%), {elapsed / 60:.1f} min, "
+              f"{rate * 60:.1f} episodes/min, {eta}", file=sys.stderr, flush=True)
 
 
 def _sweep_ray(plan: Plan, address: str | None) -> list[dict[str, Any]]:
@@ -358,9 +394,10 @@ def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: i
     return Plan(out, jobs, eval_every, baseline_episodes=0)
 
 
-def run_experiment(plan: Plan, workers: int, backend: str, address: str | None) -> dict[str, Any]:
+def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
+                   progress_every_s: float = 30.0) -> dict[str, Any]:
     started = time.monotonic()
-    results = sweep(plan, workers, backend, address)
+    results = sweep(plan, workers, backend, address, progress_every_s)
     baselines = {}
     if plan.baseline_episodes:
         for task in sorted({j.task for j in plan.jobs}):

@@ -58,7 +58,31 @@ COMMANDS = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_SERVO, 
 COMMAND_MESSAGES = ("COMMAND_LONG", "COMMAND_INT")
 SYNC_COMMAND = mavlink.MAV_CMD_REQUEST_MESSAGE
 SYNC_MESSAGE = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-SYNC_BYTES = 100_000  # at most this much fuzz in flight between two syncs (kernel buffers ~200 kB)
+# At most this much kernel memory of fuzz queued at one simulator socket between two syncs. The
+# simulator's sockets keep Linux's default receive buffer (net.core.rmem_default, 212992 bytes), and
+# a queued datagram costs more than its payload: measured 832 bytes for 40, 1280 for 600, 8448 for
+# 4000, 60832 for 60000, so `queued_cost` (2 x payload + 1 kB) bounds it from above.
+SYNC_QUEUED = 150_000
+
+
+def queued_cost(datagram: bytes) -> int:
+    """An upper bound of what a datagram queued at a Linux UDP socket counts against its rcvbuf."""
+    return 2 * len(datagram) + 1024
+
+
+def udp_drops(ports: set[int]) -> int:
+    """Datagrams the kernel dropped at the UDP sockets bound to these local ports (Linux
+    /proc/net/udp, last column): a full receive buffer, not the receiver, lost them."""
+    drops = 0
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return 0
+    for line in lines:
+        fields = line.split()
+        if int(fields[1].rsplit(":", 1)[1], 16) in ports:
+            drops += int(fields[-1])
+    return drops
 
 
 def _classes() -> dict[str, type]:
@@ -235,10 +259,16 @@ class SimFuzz:
             s.setblocking(False)
             self.socks.append(s)
         outs = [a for s in self.socks for a in ("--out", f"udpout:127.0.0.1:{s.getsockname()[1]}")]
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "auv_sil", "sim", "--config", str(REPO / "configs" / "line.yaml"),
-             "--lockstep", *outs, "--tlog", "", "--set", "sim.status_report_s=0.2", *sim_args],
-            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # The simulator's stdout/stderr go to files, not pipes: nothing reads a pipe while the fuzz
+        # runs, and once the simulator's log (a counter report every 0.2 s, a line per refused
+        # SIM_RESET...) fills a pipe's 64 KiB the simulator blocks in write(2) and stops answering
+        # (what ended the one-simulator 1e5 run after ~35 s of simulator life, whatever was sent).
+        self.out_path, self.err_path = Path(cwd) / "sim.stdout", Path(cwd) / "sim.stderr"
+        with open(self.out_path, "w") as out, open(self.err_path, "w") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "auv_sil", "sim", "--config", str(REPO / "configs" / "line.yaml"),
+                 "--lockstep", *outs, "--tlog", "", "--set", "sim.status_report_s=0.2", *sim_args],
+                cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL, text=True)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.observed = Observed()
@@ -251,7 +281,7 @@ class SimFuzz:
         while None in self.sim_addr:
             self.drain()
             if time.monotonic() > deadline or self.proc.poll() is not None:
-                raise RuntimeError(f"simulator did not come up: {self.proc.stderr.read()[-2000:] if self.proc.poll() is not None else ''}")
+                raise RuntimeError(f"simulator did not come up: {self.err_path.read_text()[-2000:]}")
             time.sleep(0.01)
 
     def drain(self) -> None:
@@ -298,18 +328,26 @@ class SimFuzz:
     def run(self, fuzzer: FrameFuzzer, count: int, sync_every: int = 250) -> dict:
         started = time.monotonic()
         answered = True
-        sent = unsynced_bytes = 0
+        sent = 0
+        queued = [0, 0]
         for i in range(count):
             _, datagram = fuzzer.datagram()
-            self.send(i % 2, datagram)
+            endpoint = i % 2
+            # Sync every `sync_every` datagrams, and before a simulator socket's receive buffer
+            # could overflow while the simulator is not scheduled (a few 60 kB datagrams fill one):
+            # a datagram the kernel drops is neither counted nor answered, and the accounting here
+            # would be off (`kernel_drops` in the report says whether that happened anyway).
+            if queued[endpoint] + queued_cost(datagram) > SYNC_QUEUED:
+                queued = [0, 0]
+                answered = self.sync()
+                if not answered:
+                    break
+            self.send(endpoint, datagram)
             sent += 1
-            unsynced_bytes += len(datagram)
+            queued[endpoint] += queued_cost(datagram)
             self.drain()
-            # Sync every `sync_every` datagrams, and before the simulator's receive buffers could
-            # overflow (a few 60 kB datagrams fill one): a datagram the kernel drops is neither
-            # counted nor answered, and the accounting here would be off.
-            if (i + 1) % sync_every == 0 or unsynced_bytes > SYNC_BYTES:
-                unsynced_bytes = 0
+            if (i + 1) % sync_every == 0:
+                queued = [0, 0]
                 answered = self.sync()
                 if not answered:
                     break
@@ -328,13 +366,18 @@ class SimFuzz:
                 time.sleep(0.005)
             status = self.observed.sys_status
         fuzz_s = time.monotonic() - started
+        stalled_in = None if answered else self.kernel_wait()
+        sim_ports = {addr[1] for addr in self.sim_addr if addr}
+        kernel_drops = {"simulator": udp_drops(sim_ports),
+                        "harness": udp_drops({s.getsockname()[1] for s in self.socks})}
         code, summary, stderr = self.stop()
         counters = (summary or {}).get("counters", {})
         return {
             "datagrams": count, "datagrams_sent": sent, "kinds": dict(fuzzer.counts),
             "fuzz_wall_s": round(fuzz_s, 2),
-            "still_answering": answered, "exit_code": code, "traceback": "Traceback" in stderr,
+            "still_answering": answered, "stalled_in": stalled_in, "exit_code": code, "traceback": "Traceback" in stderr,
             "stderr_tail": stderr[-1500:] if code != 0 or "Traceback" in stderr else "",
+            "kernel_drops": kernel_drops,
             "expected_bad_frames": self.expected_bad,
             "counted_bad_frames": counters.get("bad_datagram", 0) + counters.get("parser_error", 0) if summary else None,
             "sys_status_errors_count1": status.errors_count1 if status is not None else None,
@@ -346,16 +389,26 @@ class SimFuzz:
             "sim_counters": counters,
         }
 
+    def kernel_wait(self) -> str | None:
+        """Where the simulator sleeps in the kernel (Linux /proc wchan), recorded when it stops
+        answering: "anon_pipe_write" is a full output pipe (blocked writing its log),
+        "poll_schedule_timeout" is its select() (idle: it got nothing it would answer)."""
+        try:
+            return Path(f"/proc/{self.proc.pid}/wchan").read_text().strip() or None
+        except OSError:
+            return None
+
     def stop(self) -> tuple[int, dict | None, str]:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
-            out, err = self.proc.communicate(timeout=20)
+            self.proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            out, err = self.proc.communicate()
+            self.proc.wait()
         for s in self.socks:
             s.close()
+        out, err = self.out_path.read_text(), self.err_path.read_text()
         import json
         lines = [ln for ln in out.splitlines() if ln.startswith("{")]
         return self.proc.returncode, (json.loads(lines[-1]) if lines else None), err

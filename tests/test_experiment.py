@@ -21,9 +21,10 @@ from learner.experiment import ABLATIONS, config_file, episodes_to_converge
 
 def test_quick_experiment_produces_every_artefact(tmp_path):
     out = tmp_path / "exp"
-    done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=1200)
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out),
+                           "--progress-every", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:]
+    assert "/24 episodes (" in done.stderr and "episodes/min, eta" in done.stderr  # 6 jobs x 4
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["jobs"] == 6
     for task in ("line", "sinusoid"):

@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from auv_sil.config import ConfigError, load_config
-from auv_sil.mav import encoder, mavlink
+from auv_sil.mav import MAV_CMD_SIM_RESET, encoder, mavlink
 from auv_sil.sections import SECTIONS
 from conftest import CONFIGS, free_udp_port
 from fuzz_frames import CLASSES, FrameFuzzer, ReferenceConn, SimFuzz, reference_parse
@@ -84,6 +84,28 @@ def test_more_than_65535_bad_frames_do_not_crash_the_simulator(tmp_path):
     answered = fuzz.sync(timeout_s=10)
     code, _, stderr = fuzz.stop()
     assert answered and code == 0, stderr[-1500:]
+
+
+def test_simulator_keeps_answering_after_logging_more_than_a_pipe_buffer(tmp_path):
+    """The one-simulator 1e5 fuzz run stopped answering after ~35 s of simulator life whatever was
+    sent: SimFuzz gave the simulator stderr=PIPE and read it only at the end, so once the log (a
+    counter report every 0.2 s) filled the pipe's 64 KiB the simulator blocked in write(2).
+    Each refused SIM_RESET logs a line: 2000 of them are ~200 kB of log in a few seconds."""
+    fuzz = SimFuzz(tmp_path)
+    mav = encoder(255, 190)
+    count, answered = 2000, True
+    for i in range(count):
+        fuzz.send(i % 2, _command(mav, MAV_CMD_SIM_RESET, 1e7, 0.0, 0.0, 0.0, i + 1))  # north out of range
+        fuzz.drain()
+        if (i + 1) % 100 == 0 and not (answered := fuzz.sync(timeout_s=5)):
+            break
+    blocked_in = None if answered else fuzz.kernel_wait()
+    code, summary, stderr = fuzz.stop()
+    assert answered, f"the simulator stopped answering after {i + 1} SIM_RESETs, asleep in {blocked_in}"
+    assert fuzz.observed.acks[MAV_CMD_SIM_RESET] == count
+    assert summary["counters"]["out_of_range"] == count
+    assert len(stderr) > 2 * 65536  # the log really outgrew a pipe buffer
+    assert code == 0 and "Traceback" not in stderr
 
 
 # --------------------------------------------------------------------------- the learner's station endpoint
@@ -166,9 +188,10 @@ def test_station_endpoint_counts_bad_frames(tmp_path):
 def test_learner_process_survives_fuzz_on_its_station_endpoint(tmp_path):
     """`auv-sil learn` with a station endpoint that receives garbage the whole run."""
     sim_port, station_port = free_udp_port(), free_udp_port()
-    sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIGS / "line.yaml"),
-                            "--lockstep", "--out", f"udpout:127.0.0.1:{sim_port}", "--tlog", ""],
-                           cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with open(tmp_path / "sim.log", "w") as sim_log:  # a file: an unread pipe blocks the simulator once full
+        sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIGS / "line.yaml"),
+                                "--lockstep", "--out", f"udpout:127.0.0.1:{sim_port}", "--tlog", ""],
+                               cwd=tmp_path, stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     stop = threading.Event()
     sent = [0]
 
@@ -194,7 +217,7 @@ def test_learner_process_survives_fuzz_on_its_station_endpoint(tmp_path):
         stop.set()
         thread.join()
         sim.send_signal(2)
-        sim.communicate(timeout=20)
+        sim.wait(timeout=20)
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
     assert sent[0] > 500
     assert json.loads(done.stdout.strip().splitlines()[-1])["episodes_done"] == 1
