@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,14 +28,17 @@ def free_udp_port() -> int:
 
 
 class Proc:
-    """A subprocess of the stack, stopped by SIGINT at the end; keeps its output."""
+    """A subprocess of the stack, stopped by SIGINT at the end; keeps its output.
+
+    The output goes to files, not pipes: nobody reads a pipe while the test runs, and a child
+    that logs more than the pipe buffer (64 KiB) would block on its next write and go silent."""
 
     def __init__(self, args: list[str], cwd: Path):
         self.args = args
+        self._out, self._err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "auv_sil", *args], cwd=cwd,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            [sys.executable, "-m", "auv_sil", *args], cwd=cwd, stdout=self._out, stderr=self._err,
+            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
         self.stdout = self.stderr = ""
 
@@ -42,10 +46,13 @@ class Proc:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
-            self.stdout, self.stderr = self.proc.communicate(timeout=timeout)
+            self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.stdout, self.stderr = self.proc.communicate()
+            self.proc.wait()
+        for name, file in (("stdout", self._out), ("stderr", self._err)):
+            file.seek(0)
+            setattr(self, name, file.read())
         return self.proc.returncode
 
     def summary(self) -> dict:
