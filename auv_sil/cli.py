@@ -245,7 +245,7 @@ def run_netem(args: argparse.Namespace) -> dict[str, Any]:
 
 def _experiment_parser(sub: Any) -> None:
     p = sub.add_parser("experiment", help="reproduce the paper's experiments (tasks x agents x seeds)")
-    p.add_argument("--quick", action="store_true", help="1 seed, 4 short episodes per task: the CI preset")
+    p.add_argument("--quick", action="store_true", help="1 seed, 4 short episodes per task (or per ablation level): the CI preset")
     p.add_argument("--tasks", nargs="+", default=["line", "sinusoid"], choices=["line", "sinusoid"])
     p.add_argument("--agents", nargs="+", default=["dqne", "dqnh", "dqnhe"], choices=["dqne", "dqnh", "dqnhe"])
     p.add_argument("--seeds", type=int, default=10)
@@ -267,15 +267,20 @@ def _experiment_parser(sub: Any) -> None:
 def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
+    from dataclasses import replace
+
     from learner.experiment import ablation_plan, paper_plan, run_experiment as run
 
     for name in ("seeds", "episodes_line", "episodes_sinusoid", "eval_every", "workers"):
         if getattr(args, name) < 1:
             raise BadInput(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     out = Path(args.out)
-    if args.quick:
+    if args.quick and args.ablation:
+        plan = ablation_plan(out, args.ablation, 1, 4, eval_every=2)
+        plan.jobs = [replace(j, overrides=(*j.overrides, "path.length_m=40")) for j in plan.jobs]
+    elif args.quick:
         plan = paper_plan(out, args.tasks, args.agents, 1, {"line": 4, "sinusoid": 4}, eval_every=2)
-        plan.jobs = [type(j)(j.task, j.agent, j.seed, j.episodes, ("path.length_m=40",)) for j in plan.jobs]
+        plan.jobs = [replace(j, overrides=("path.length_m=40",)) for j in plan.jobs]
         plan.baseline_episodes = 1
     elif args.ablation:
         plan = ablation_plan(out, args.ablation, args.seeds, args.episodes_line, args.eval_every)

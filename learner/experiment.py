@@ -233,6 +233,13 @@ def mean_ci(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), sem * float(stats.t.ppf(0.975, len(values) - 1))
 
 
+def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list[float]]:
+    """A run's greedy evaluations: (episode, mean |d|) each, and the RMS cross-track errors."""
+    rows = read_csv(plan.out / "runs" / job.name / "eval.csv")
+    return ([(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows],
+            [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""])
+
+
 def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     groups: dict[tuple[str, str, str], list[Job]] = {}
@@ -241,10 +248,7 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str
     for (task, agent, label), jobs in groups.items():
         converge, final_rms, final_d = [], [], []
         for job in jobs:
-            evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"]))
-                     for r in read_csv(plan.out / "runs" / job.name / "eval.csv")]
-            rms = [float(r["eval_rms_cross_track_m"]) for r in read_csv(plan.out / "runs" / job.name / "eval.csv")
-                   if r["eval_rms_cross_track_m"] != ""]
+            evals, rms = job_evaluations(plan, job)
             converge.append(episodes_to_converge(evals))
             if rms:
                 final_rms.append(statistics.fmean(rms[-2:]))
@@ -363,6 +367,36 @@ def plot(plan: Plan) -> list[Path]:
     return figures
 
 
+def plot_ablation(plan: Plan) -> Path:
+    """Episodes to converge and final greedy mean |d| per level of an ablation, one dot a seed
+    (runs that did not converge are drawn at the episode budget with an x)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(dict.fromkeys(j.label for j in plan.jobs))
+    name = labels[0].split("=")[0]
+    fig, (ax_conv, ax_err) = plt.subplots(1, 2, figsize=(10, 4))
+    for x, label in enumerate(labels):
+        jobs = [j for j in plan.jobs if j.label == label]
+        for job in jobs:
+            evals, _ = job_evaluations(plan, job)
+            converged = episodes_to_converge(evals)
+            ax_conv.plot(x, job.episodes if converged is None else converged, "x" if converged is None else "o",
+                         color="tab:red" if converged is None else "tab:blue")
+            if len(evals) >= 2:
+                ax_err.plot(x, statistics.fmean(e for _, e in evals[-2:]), "o", color="tab:blue")
+    for ax, ylabel in ((ax_conv, "episodes to converge (x: not converged)"),
+                       (ax_err, "final greedy mean |d| (m)")):
+        ax.set_xticks(range(len(labels)), [label.split("=", 1)[1] for label in labels])
+        ax.set_xlabel(name)
+        ax.set_ylabel(ylabel)
+    fig.suptitle(f"ablation: {name} ({plan.jobs[0].task}, {plan.jobs[0].agent.upper()}, "
+                 f"{len(plan.jobs) // len(labels)} seeds)")
+    return _save(fig, plan.out / f"ablation_{name.replace('.', '_')}.png")
+
+
 def _save(fig: Any, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -409,6 +443,8 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
         from learner.experiment_rerun import record_figures
 
         figures = plot(plan) + [record_figures(plan)]
+    else:
+        figures = [plot_ablation(plan)]
     return {"command": "experiment", "out": str(plan.out), "jobs": len(results),
             "workers": workers, "backend": backend, "wall_time_s": round(time.monotonic() - started, 1),
             "summary": str(plan.out / "summary.md"), "figures": [str(f) for f in figures],

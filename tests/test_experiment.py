@@ -64,6 +64,18 @@ def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_
     assert episodes_to_converge([(5, 1.0)]) is None
 
 
+def test_quick_ablation_gives_a_table_row_and_a_dot_per_level(tmp_path):
+    out = tmp_path / "ablation"
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--ablation", "current",
+                           "--out", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = json.loads((out / "summary.json").read_text())
+    assert [(r["agent"], r["variant"]) for r in rows] == [("dqnhe", f"current={v}") for v in ABLATIONS["current"][1]]
+    for level in ABLATIONS["current"][1]:  # the level reached the simulator: the run's config has it
+        assert f"speed: {level}" in (out / "runs" / f"line__dqnhe__seed0__current={level}" / "config.yaml").read_text()
+    assert (out / "ablation_current.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 @pytest.mark.parametrize("name", sorted(ABLATIONS))
 def test_every_ablation_level_is_a_valid_config_that_changes_its_key(name):
     key, values = ABLATIONS[name]
