@@ -50,8 +50,9 @@ sink (no save path, no viewer) is disabled, because a stream without a sink woul
 everything in memory. A viewer spawned here (`spawn=True`, `spawn_viewer`) gets
 `memory_limit=recording.viewer_memory_limit`, at which it drops the oldest data, and its gRPC
 server keeps at most `recording.viewer_server_memory_limit` for viewers that join late; start
-your own the same way: `rerun --memory-limit 2GB --server-memory-limit 512MiB`. The SDK keeps
-one small footer entry per written chunk until the .rrd closes (`recording.write_footer`).
+your own the same way: `rerun --memory-limit 2GB --server-memory-limit 512MiB`. The .rrd
+footer is off by default (`recording.write_footer`): the SDK would keep an entry per written
+chunk until the file closes, ~66 MB per 1e5 learner steps.
 A viewer that cannot be reached is logged, never raised (closing then waits up to ~10 s).
 """
 
@@ -59,13 +60,19 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 import uuid
+import warnings
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
-import rerun as rr
+
+# The SDK warns on every file opened without a footer (our default, see above); keep its other
+# warnings. Must be set before rerun is imported; a RUST_LOG of the user's wins.
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb
 
 log = logging.getLogger("auv_sil.recording")
@@ -124,7 +131,9 @@ def merge_parts(parts: Iterable[str | Path], out: str | Path) -> Path:
     """Merge the parts of one recording into one .rrd (what `rerun rrd merge` does)."""
     from rerun.chunk import LazyChunkStream, RrdReader
 
-    readers = [RrdReader(p) for p in parts]
+    with warnings.catch_warnings():  # parts have no footer by default: read whole, as intended
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        readers = [RrdReader(p) for p in parts]
     if not readers:
         raise ValueError("no parts to merge")
     stores = {(s.application_id, s.recording_id) for r in readers for s in r.recordings()}

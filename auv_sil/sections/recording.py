@@ -60,10 +60,12 @@ class RecordingConfig:
     flush_tick_s: float = 0.2
     """Longest a logged row waits before it goes out to the file/viewer, s (also the rerun
     batcher tick), so a live viewer lags by at most about twice this."""
-    write_footer: bool = True
-    """Write the .rrd footer (a chunk manifest for fast random access). The SDK keeps one small
-    entry per written chunk until the file closes; for runs of days set false (the file stays
-    valid; `rerun rrd optimize` adds a footer afterwards)."""
+    write_footer: bool = False
+    """Write the .rrd footer (a chunk manifest for fast random access). Off by default: the SDK
+    keeps ~2.4 KB per written chunk in memory until the file closes, which made a learner grow
+    ~66 MB per 1e5 steps (benchmarks/README.md, soak). Without it the file is complete and the
+    viewer reads it; `auv-sil up --save` merges the parts into one file, and
+    `rerun rrd optimize` writes an optimised copy."""
 
     def __post_init__(self) -> None:
         require(bool(self.application_id.strip()) and not any(c.isspace() for c in self.application_id),
