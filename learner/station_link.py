@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,10 @@ class HumanReward:
     sender: tuple[int, int]
 
 
+SEEN_KEPT = 10_000
+"""Answered human rewards remembered for retries (at most one press per 0.1 s step: >= 1000 s)."""
+
+
 class StationLink:
     """UDP endpoint the ground station talks to; collects human rewards and verdicts."""
 
@@ -41,7 +46,9 @@ class StationLink:
         self.log_file = open(feedback_log, "a", buffering=1)
         self.pending: list[HumanReward] = []
         self.verdict_times_ms: set[int] = set()  # steps the station has judged (lockstep sync)
-        self.seen: dict[tuple[int, float], int] = {}  # (stamp_ms, value) -> ack value (retries)
+        # (stamp_ms, value) -> ack value, so a retry gets the first answer and is credited once.
+        # Bounded: retries come within seconds; SEEN_KEPT presses is minutes of training.
+        self.seen: OrderedDict[tuple[int, float], int] = OrderedDict()
         self.paused = False
         self.save_requested = False
         self.refused = 0
@@ -116,6 +123,8 @@ class StationLink:
         if result < 0:
             self.refused += 1
         self.seen[(reward.stamp_ms, reward.value)] = result
+        while len(self.seen) > SEEN_KEPT:
+            self.seen.popitem(last=False)
         self.ack(reward.stamp_ms, result)
 
     def ack(self, stamp_ms: int, result: int) -> None:
