@@ -30,10 +30,19 @@ another history. When the vehicle numbers its MAVLink frames (detected from the 
 
 A vehicle that sends every frame with the same sequence number gets the plain protocol: the step
 is done when its ack arrives (a warning says so).
+
+With MAVLink 2 signing (`link.signing_key_file`) each SIM_STEP, and each resend of it, is packed
+anew: a new sequence number and a fresh signature timestamp, so the vehicle takes a resend, and
+refuses a datagram duplicated or overtaken on the way as a replay (to the link, a lost datagram).
+The vehicle's repeat of a step's frames must be re-signed the same way (auv_sil/signing.py
+`resign`: same bytes and sequence numbers, fresh timestamps); the old bytes would be refused here
+as replays once anything newer from the vehicle has been accepted, and the step's telemetry could
+then never be completed. `summary()` (logged on close) counts what the signing check refused.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import select
@@ -457,7 +466,17 @@ class VehicleLink:
             return self.cfg.step_timeout_s
         return min(self.cfg.step_timeout_s, max(RTO_MIN_S, self._srtt + 4 * self._rttvar))
 
+    def summary(self) -> dict[str, Any]:
+        """The link's counters, with what the signing check refused (when signing is on): the
+        vehicle's frames refused, and of them the replays (a datagram duplicated on the way, or
+        overtaken by a newer one)."""
+        out = {k: v for k, v in vars(self.stats).items() if k != "events"}
+        if self.cfg.signing_key_file:
+            out.update(signing.refusals(self.mav))
+        return out
+
     def close(self) -> None:
+        log.info("link summary: %s", json.dumps(self.summary(), sort_keys=True))
         self.tlog.close()
         try:
             self.conn.close()

@@ -6,6 +6,13 @@ on, a receiver accepts only correctly signed frames with a fresh timestamp (pyma
 last timestamp per (link id, system, component): a replayed frame is refused), except for the
 few harmless message types in `UNSIGNED_OK` (heartbeats and stream requests from a ground station
 that has no key, so it can still watch).
+
+Signing and re-sending: a signed frame may be accepted once. A sender that re-sends something must
+re-sign it (`resign`: a fresh timestamp, and with it a fresh signature) rather than re-send the old
+bytes, which are a replay by definition. The sequence number is not part of signing's freshness:
+`resign` keeps it, so a receiver that accounts for frames by sequence number (the lockstep link,
+autopilot_bridge/link.py) still recognises a re-sent frame as the one it may have missed. A datagram
+duplicated on the way carries the same timestamp as its original and is refused (`replayed`).
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import hmac
 import os
 import secrets
 import stat
+import struct
 from pathlib import Path
 
 from auv_sil.config import ConfigError
@@ -72,8 +80,10 @@ def _check_signature(mav: mavlink.MAVLink, msgbuf: bytearray, src_system: int, s
     stream = (link_id, src_system, src_component)
     last = signing_state.stream_timestamps.get(stream)
     if last is not None and timestamp <= last:
+        signing_state.replay_count = getattr(signing_state, "replay_count", 0) + 1
         return False  # a replay, or an old frame
     if last is None and timestamp + 6_000_000 < signing_state.timestamp:
+        signing_state.replay_count = getattr(signing_state, "replay_count", 0) + 1
         return False  # a new stream more than a minute in the past
     signing_state.stream_timestamps[stream] = timestamp
     signing_state.timestamp = max(signing_state.timestamp, timestamp)
@@ -91,11 +101,39 @@ def sign(mav: mavlink.MAVLink, key: bytes, link_id: int, sign_outgoing: bool = T
     mav.signing.link_id = link_id
     mav.signing.allow_unsigned_callback = _allow_unsigned
     mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)  # 10 us units since 2015
+    mav.signing.replay_count = 0
+
+
+def resign(mav: mavlink.MAVLink, frame: bytes) -> bytes:
+    """A signed MAVLink 2 frame packed earlier by `mav`, signed again with a fresh timestamp (the
+    next of `mav`'s stream) and `mav`'s link id; header, sequence number, payload and CRC are kept.
+
+    For a sender that re-sends a frame: the receiver refuses the old bytes as a replay (their
+    timestamp is not newer than what it has accepted since), but takes the re-signed frame. An
+    unsigned frame, or any frame when `mav` does not sign, is returned as it is."""
+    s = mav.signing
+    if not s.sign_outgoing or s.secret_key is None or len(frame) < mavlink.HEADER_LEN_V2 + 2 + 13:
+        return frame
+    if frame[0] != mavlink.PROTOCOL_MARKER_V2 or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+        return frame
+    body = bytes(frame[:-13]) + struct.pack("<BQ", s.link_id, s.timestamp)[:7]
+    s.timestamp += 1
+    return body + hashlib.sha256(s.secret_key + body).digest()[:6]
+
+
+def resign_all(mav: mavlink.MAVLink, frames: list[bytes]) -> list[bytes]:
+    """`resign` each frame, in order (their timestamps increase in the same order)."""
+    if not mav.signing.sign_outgoing or mav.signing.secret_key is None:
+        return list(frames)
+    return [resign(mav, frame) for frame in frames]
 
 
 def refusals(mav: mavlink.MAVLink) -> dict[str, int]:
     """What this parser's signing check did: frames refused (unsigned, wrong key or replayed),
-    of them those with a bad or stale signature, and unsigned frames let through (UNSIGNED_OK)."""
+    of them those with a bad or stale signature, of those the replayed ones (correctly signed but
+    not newer than the stream's last accepted frame: a duplicate, a byte-identical re-send or a
+    datagram overtaken on the way), and unsigned frames let through (UNSIGNED_OK; a replayed
+    HEARTBEAT is also let through, and counted there)."""
     s = mav.signing
     return {"signing_refused": s.reject_count, "bad_signature": s.badsig_count,
-            "unsigned_allowed": s.unsigned_count}
+            "replayed": getattr(s, "replay_count", 0), "unsigned_allowed": s.unsigned_count}

@@ -1,5 +1,13 @@
 """The learner's side of the ground-station wire (auv_sil/feedback.py): human reward in, acks
-and status out. Every human reward is appended to the feedback log before it is acknowledged."""
+and status out. Every human reward is appended to the feedback log before it is acknowledged.
+
+The station may die and come back (another process, or another console): training never depends
+on it. The station counts as gone once nothing came from it for `trainer.link_timeout_s` (it
+heartbeats at 1 Hz), or when it was never heard; then a lockstep learner stops waiting for its
+verdicts (`wait_verdict` returns at once, each step counted as a missed verdict) and trains on.
+Hearing it again (a restarted station's first heartbeat, from a new address) brings it back: the
+learner answers at that address, drops the dead one once it has been silent as long, and waits
+for verdicts again. Both transitions are logged and counted (`station_losses`, `reconnects`)."""
 
 from __future__ import annotations
 
@@ -54,7 +62,12 @@ class StationLink:
         self.refused = 0
         self.bad_frames = 0  # malformed datagrams at this endpoint
         self.last_heard: float | None = None
+        self.station_losses = 0  # times the station went silent (lockstep stopped waiting for it)
+        self.reconnects = 0  # times it was heard again after that
+        self._gone = False
         self._next_heartbeat = 0.0
+        if hasattr(self.conn, "clients_last_alive"):  # a udpin endpoint: forget a dead station's
+            self.conn.timeout = cfg.link_timeout_s  # address once a live one is heard
 
     def send(self, msg: Any) -> None:
         self.conn.write(pack(self.mav, msg))
@@ -83,6 +96,10 @@ class StationLink:
         from_station = sender == (self.cfg.station_system_id, self.cfg.station_component_id)
         if from_station:
             self.last_heard = time.monotonic()
+            if self._gone:
+                self._gone = False
+                self.reconnects += 1
+                log.warning("ground station back: waiting for its verdicts again")
         if kind not in ("NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
             return
         name = feedback.name_of(msg)
@@ -145,15 +162,37 @@ class StationLink:
             self.poll(0.1)
         return self.last_heard is not None
 
+    def station_alive(self, now: float | None = None) -> bool:
+        """Heard from the station within trainer.link_timeout_s."""
+        if self.last_heard is None:
+            return False
+        return (time.monotonic() if now is None else now) - self.last_heard <= self.cfg.link_timeout_s
+
     def wait_verdict(self, stamp: int, timeout_s: float) -> bool:
-        """Lockstep sync: wait until the station judged the step stamped `stamp` (ms)."""
+        """Lockstep sync: wait until the station judged the step stamped `stamp` (ms).
+
+        False when no verdict came within timeout_s, or at once while the station is gone (see
+        the module docstring): a dead station costs the learner at most link_timeout_s."""
         deadline = time.monotonic() + timeout_s
         while stamp not in self.verdict_times_ms:
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            if not self.station_alive(now):
+                if not self._gone and self.last_heard is not None:
+                    self._gone = True
+                    self.station_losses += 1
+                    log.warning("ground station silent for %.1f s: training on without its verdicts",
+                                now - self.last_heard)
+                self.poll(0.0)  # it may be back right now
+                if stamp in self.verdict_times_ms:
+                    break
+                return False
+            remaining = deadline - now
             if remaining <= 0:
                 return False
             self.poll(min(remaining, 0.05))
         self.verdict_times_ms.discard(stamp)
+        if len(self.verdict_times_ms) > 4096:  # late verdicts of steps that stopped waiting
+            self.verdict_times_ms.clear()
         return True
 
     def close(self) -> None:

@@ -90,3 +90,63 @@ def test_learner_waits_through_a_dead_simulator_and_resumes_when_one_comes_back(
         for proc in (sim, second):
             if proc is not None:
                 proc.stop()
+
+
+def lines_of(path):
+    return len(path.read_text().splitlines()) if path.exists() else 0
+
+
+def wait_until(what, condition, timeout, *procs):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        for proc in procs:
+            assert proc.proc.poll() is None, f"{proc.args[0]} exited: {proc.proc.stderr.read()[-3000:]}"
+        assert time.monotonic() < deadline, what
+        time.sleep(0.1)
+
+
+def test_killed_station_training_goes_on_and_a_new_station_reconnects(tmp_path):
+    """Lockstep DQNH with the simulated trainer: SIGKILL the station mid-run. The learner stops
+    waiting for verdicts once the station is silent for trainer.link_timeout_s and keeps training
+    (episodes keep finishing); a new station is heard, answered at its new address, and its
+    human rewards are credited again (human_feedback.jsonl grows, its presses are acked)."""
+    learner_port, station_port = free_udp_port(), free_udp_port()
+    config = ["--config", str(CONFIGS / "line.yaml")]
+    settings = ["--set", "trainer.link_timeout_s=1.5"]
+    station_args = ["station", *config, "--trainer", "simulated",
+                    "--learner", f"udpout:127.0.0.1:{station_port}", *settings]
+    run_dir = tmp_path / "run"
+    feedback_log, metrics = run_dir / "human_feedback.jsonl", run_dir / "metrics.csv"
+    sim = Proc(["sim", *config, "--lockstep", "--tlog", "", "--out", f"udpout:127.0.0.1:{learner_port}"], cwd=tmp_path)
+    first = Proc(station_args, cwd=tmp_path)
+    learner = Proc(["learn", *config, "--agent", "dqnh", "--episodes", "100000", "--run-dir", str(run_dir),
+                    "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
+                    "--set", "trainer.kind=simulated", "--set", "path.length_m=20",
+                    "--set", "agent.learning_starts=64", *settings], cwd=tmp_path)
+    second = None
+    try:
+        wait_until("no human reward credited", lambda: lines_of(feedback_log) >= 20, 60, sim, first, learner)
+        os.kill(first.proc.pid, signal.SIGKILL)
+        first.proc.wait()
+        episodes_at_kill = lines_of(metrics)
+        wait_until("training stopped with the station", lambda: lines_of(metrics) >= episodes_at_kill + 2, 30,
+                   sim, learner)
+        rewards_before = lines_of(feedback_log)
+        second = Proc(station_args, cwd=tmp_path)
+        wait_until("no human reward from the new station", lambda: lines_of(feedback_log) >= rewards_before + 20,
+                   30, sim, learner, second)
+        assert second.stop() == 0, second.stderr[-3000:]
+        assert learner.stop(timeout=30) == 0, learner.stderr[-3000:]
+    finally:
+        for proc in (learner, second, first, sim):
+            if proc is not None and proc.proc.returncode is None:
+                proc.stop()
+    station = second.summary()
+    assert station["link"] == "up" and station["credited"] > 0 and station["lost"] == 0, station
+    summary = learner.summary()
+    assert summary["episodes_done"] >= episodes_at_kill + 2
+    assert summary["verdicts_missed"] > 0  # the steps trained while no station answered
+    assert "ground station silent" in learner.stderr and "ground station back" in learner.stderr
+    log = [json.loads(line) for line in feedback_log.read_text().splitlines()]
+    credited_again = [r for r in log[rewards_before:] if r["result"] >= 0]
+    assert len(credited_again) >= max(20, station["credited"])

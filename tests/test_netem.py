@@ -7,7 +7,8 @@ The pipeline is the one a user builds: `auv-sil sim --lockstep --out udpout:127.
 
 The link can only check that a step's telemetry arrived complete because the simulator numbers
 its frames (MAVLink sequence numbers; `test_the_simulator_numbers_its_frames`) and re-sends a
-step's frames byte for byte when the step is asked for again (autopilot_bridge/link.py).
+step's frames byte for byte when the step is asked for again (autopilot_bridge/link.py); with
+signing on, re-signed (same frames and sequence numbers, fresh signature timestamps).
 
 The lockstep failsafe watches the controller's heartbeats on the wall clock (3 s): two heartbeats
 lost in a row at 20 % loss can trip it inside a step, which then runs with the rudder inactive
@@ -181,6 +182,12 @@ def test_the_simulator_numbers_its_frames(tmp_path):
 def run_pipeline(tmp_path: Path, faults: list[str] | None, client_args: list[str],
                  timeout: float = 300) -> tuple[dict, dict | None, dict]:
     """sim (-> netem) -> client command; returns (client summary, netem summary, sim summary)."""
+    return run_pipeline_logged(tmp_path, faults, client_args, timeout)[:3]
+
+
+def run_pipeline_logged(tmp_path: Path, faults: list[str] | None, client_args: list[str],
+                        timeout: float = 300, sim_args: tuple[str, ...] = ()) -> tuple[dict, dict | None, dict, str]:
+    """run_pipeline, with extra simulator arguments, also returning the client's stderr."""
     master = free_udp_port()
     netem = None
     out = master
@@ -188,7 +195,7 @@ def run_pipeline(tmp_path: Path, faults: list[str] | None, client_args: list[str
         out = free_udp_port()
         netem = Netem(out, master, *faults, cwd=tmp_path)
     sim = Proc(["sim", "--config", str(CONFIGS / "line.yaml"), "--lockstep", "--out",
-                f"udpout:127.0.0.1:{out}", "--tlog", "", *SIM_SETTINGS], cwd=tmp_path)
+                f"udpout:127.0.0.1:{out}", "--tlog", "", *SIM_SETTINGS, *sim_args], cwd=tmp_path)
     try:
         done = subprocess.run([sys.executable, "-m", "auv_sil", *client_args, "--config",
                                str(CONFIGS / "line.yaml"), "--master", f"udpin:127.0.0.1:{master}"],
@@ -200,7 +207,7 @@ def run_pipeline(tmp_path: Path, faults: list[str] | None, client_args: list[str
     assert done.returncode == 0, done.stderr[-3000:]
     assert "Traceback" not in done.stderr
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    return summary, netem.summary() if netem else None, sim.summary()
+    return summary, netem.summary() if netem else None, sim.summary(), done.stderr
 
 
 def assert_faults_happened(netem: dict) -> None:
@@ -223,6 +230,47 @@ def test_follow_through_loss_duplication_reordering_and_corruption_is_bit_identi
     assert faulty_sim["steps"] == clean_sim["steps"] == sum(e["steps"] for e in clean["per_episode"])
     assert faulty_sim["counters"]["step_resent"] > 0  # the link did ask for steps again
     assert faulty_sim["counters"].get("bad_datagram", 0) > 0  # corrupted frames were seen and counted
+
+
+def link_summary(stderr: str) -> dict:
+    """The counters the learner's vehicle link logs when it closes (autopilot_bridge/link.py)."""
+    lines = [ln for ln in stderr.splitlines() if "link summary: " in ln]
+    assert lines, stderr[-3000:]
+    return json.loads(lines[-1].split("link summary: ", 1)[1])
+
+
+def test_signed_follow_through_loss_duplication_and_reordering_is_bit_identical(tmp_path):
+    """Signing on both ends of a lossy lockstep link: every resend is signed afresh (the
+    learner's SIM_STEP and the simulator's repeat of a step's frames), so nothing genuine is
+    refused as a replay; netem's duplicates are true replays, refused and counted on both sides."""
+    from auv_sil.signing import create_key
+
+    key = create_key(tmp_path / "vehicle.key")
+    signed = ["follow", "--controller", "los-pid", "--episodes", "2", "--set", "path.length_m=30",
+              "--set", f"link.signing_key_file={key}"]
+    sim_args = ("--set", f"sim.signing_key_file={key}")
+    clean, _, clean_sim, clean_log = run_pipeline_logged(tmp_path, None, signed, sim_args=sim_args)
+    faulty, netem, faulty_sim, faulty_log = run_pipeline_logged(
+        tmp_path, FAULTS + ["--seed", "1"], signed, sim_args=sim_args)
+    assert_faults_happened(netem)
+    assert faulty["per_episode"] == clean["per_episode"]
+    for name in ("episodes", "mean_abs_d_m", "rms_cross_track_m", "lockstep"):
+        assert faulty[name] == clean[name], name
+    assert faulty_sim["steps"] == clean_sim["steps"] == sum(e["steps"] for e in clean["per_episode"])
+    assert faulty_sim["counters"]["step_resent"] > 0  # steps were asked for again (and re-signed)
+    clean_link, faulty_link = link_summary(clean_log), link_summary(faulty_log)
+    # a clean link has nothing to refuse: every resend, either way, carries a fresh signature
+    assert clean_sim["counters"]["signing_refused"] == 0, clean_sim["counters"]
+    assert clean_link["replayed"] == clean_link["signing_refused"] == 0, clean_link
+    # through netem: each duplicated datagram (and each one overtaken by a newer one) is refused
+    # as a replay, both ways; only a corrupted copy fails its CRC before the signature is checked
+    # (the simulator reports replays with the bad signatures: a replay's timestamp is stale)
+    for direction, replays in (("to_forward", faulty_link["replayed"]),
+                               ("to_listen", faulty_sim["counters"]["bad_signature"])):
+        c = netem["counters"][direction]
+        assert replays >= c["duplicated"] - c["corrupted"] > 0, (direction, replays, c)
+    assert faulty_sim["counters"]["signing_refused"] > 0, faulty_sim["counters"]
+    assert faulty_link["step_replays"] > 0 and faulty_link["duplicates"] > 0, faulty_link
 
 
 def metrics_without_wall_time(run_dir: Path) -> list[dict]:

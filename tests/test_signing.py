@@ -76,6 +76,44 @@ def test_forged_unsigned_wrong_key_and_replayed_commands_are_all_refused(tmp_pat
     assert summary["counters"]["signing_refused"] == 10_000, summary["counters"]
 
 
+def test_a_resent_frame_must_be_resigned_the_old_bytes_are_a_replay(tmp_path):
+    """What the lockstep resend relies on: the same frame (sequence number, payload) with a fresh
+    signature timestamp is taken once; the old bytes, or a duplicate of either, are replays."""
+    key = signing.load_key(create_key(tmp_path / "k.key"), "k")
+    sender = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    receiver = mavutil.mavlink.MAVLink(None, srcSystem=255, srcComponent=191)
+    receiver.robust_parsing = True
+    signing.sign(sender, key, link_id=0)
+    signing.sign(receiver, key, link_id=1, sign_outgoing=False)
+
+    def attitude(t_ms):
+        frame = mavlink.MAVLink_attitude_message(t_ms, 0.1, 0.2, 0.3, 0, 0, 0).pack(sender)
+        sender.seq = (sender.seq + 1) % 256
+        return frame
+
+    def taken(frame):
+        msgs = receiver.parse_buffer(frame) or []
+        return [m for m in msgs if m.get_type() == "ATTITUDE"]
+
+    first, second = attitude(100), attitude(200)
+    assert taken(first) and taken(second)
+    assert not taken(first)  # re-sent byte for byte after a newer frame: a replay
+    again = signing.resign(sender, first)
+    assert again != first and again[:-13] == first[:-13]  # same header (seq), payload and CRC
+    (msg,) = taken(again)
+    assert msg.time_boot_ms == 100 and msg.get_seq() == first[4]
+    assert not taken(again)  # a duplicated datagram of the re-signed frame: a replay too
+    wrong = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signing.sign(wrong, signing.load_key(create_key(tmp_path / "other.key"), "k"), link_id=0)
+    assert not taken(signing.resign(wrong, first))  # re-signing needs the key
+    counts = signing.refusals(receiver)
+    assert counts["replayed"] == 2 and counts["bad_signature"] == 3 and counts["signing_refused"] == 3, counts
+    unsigned = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    plain = mavlink.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0).pack(unsigned)
+    assert signing.resign(unsigned, plain) == plain and signing.resign(sender, plain) == plain
+    assert signing.resign_all(unsigned, [first, second]) == [first, second]
+
+
 def test_a_signing_key_readable_by_others_is_a_config_error(tmp_path):
     key_file = create_key(tmp_path / "k.key")
     os.chmod(key_file, 0o644)

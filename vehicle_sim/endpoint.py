@@ -372,7 +372,9 @@ class VehicleEndpoint:
                 self._capturing = False
         elif frame == self.world.step_count:
             self.counters["step_resent"] += 1
-            bundle.extend(self.frame_cache)  # byte for byte what the step sent the first time
+            # what the step sent the first time, byte for byte but re-signed when signing (fresh
+            # timestamps: the old bytes would be refused as replays); same sequence numbers
+            bundle.extend(signing.resign_all(self.mav, self.frame_cache))
         else:
             if frame >= 0:  # frame -1 is the documented "which step are you at?" query
                 self.counters["step_out_of_order"] += 1
@@ -527,7 +529,7 @@ class VehicleEndpoint:
 
     def _count_signing_refusals(self) -> None:
         if self.sim.signing_key_file:
-            for key in ("signing_refused", "bad_signature"):
+            for key in ("signing_refused", "bad_signature", "replayed"):
                 self.counters[key] = sum(signing.refusals(link.mav)[key] for link in self.links)
 
     def summary(self) -> dict[str, Any]:
