@@ -184,6 +184,8 @@ class Learner:
             "steps": self.agent.steps, "updates": self.agent.updates,
             "human_refused": self.station.refused if self.station else 0,
             "verdicts_missed": self.verdicts_missed, "link_losses": self.link_losses,
+            "station_losses": self.station.station_losses if self.station else 0,
+            "station_reconnects": self.station.reconnects if self.station else 0,
             "wall_time_s": round(time.monotonic() - started, 2),
         }
 

@@ -146,6 +146,8 @@ def test_killed_station_training_goes_on_and_a_new_station_reconnects(tmp_path):
     summary = learner.summary()
     assert summary["episodes_done"] >= episodes_at_kill + 2
     assert summary["verdicts_missed"] > 0  # the steps trained while no station answered
+    # at least the kill and the return (a loaded machine can starve the station past the 1.5 s)
+    assert summary["station_losses"] >= 1 and summary["station_reconnects"] >= 1
     assert "ground station silent" in learner.stderr and "ground station back" in learner.stderr
     log = [json.loads(line) for line in feedback_log.read_text().splitlines()]
     credited_again = [r for r in log[rewards_before:] if r["result"] >= 0]

@@ -98,8 +98,9 @@ class TrainerConfig:
 
     # --- the station's link to the learner (ground_station/station.py) ---
     link_timeout_s: float = 3.0
-    """The learner counts as down after this long without a message from it (it heartbeats at
-    1 Hz, so three missed heartbeats)."""
+    """Either side counts the other as down after this long without a message from it (both
+    heartbeat at 1 Hz, so three missed heartbeats): the station shows the learner as lost, and a
+    lockstep learner stops waiting for the station's verdicts until it is heard again."""
     press_retry_s: float = 0.5
     """Re-send a press not acknowledged within this wall time (the learner acks within a step)."""
     press_max_tries: int = 5
