@@ -11,18 +11,31 @@ advances by the chord u dt sinc(r dt / 2) in the direction psi + r dt / 2, plus 
 drift; psi += r dt; u and r are random walks; the current is a random walk, or a first-order
 Gauss-Markov process when `current_time_constant_s` > 0. filterpy's ExtendedKalmanFilter.predict()
 is linear (x = F x), so `_TorpedoEKF.predict_x` runs this nonlinear model and writes its
-Jacobian into F (and the discretised Q) before filterpy propagates P = F P F' + Q.
+Jacobian into F (and the discretised Q) before P = F P F' + Q is propagated.
 
 Measurements, each with its own timestamp: heading (residual wrapped to (-pi, pi]), yaw rate,
 position fix (north, east), over-ground velocity (north, east; nonlinear in psi and u). Each
 update is gated: if the Mahalanobis distance y' S^-1 y of the innovation exceeds the chi-square
-quantile `gate_probability` (1 or 2 dof), the update is undone (filterpy's update makes new
-arrays, so undoing is restoring two references) and counted as "gated". After `reacquire_after`
+quantile `gate_probability` (1 or 2 dof), the update is undone (an update makes new arrays, so
+undoing is restoring two references) and counted as "gated". After `reacquire_after`
 consecutive gated measurements of one kind the filter has lost track: the states that kind
 observes get their initial uncertainty plus the squared miss and the measurement is applied
 ("reacquired").
-Non-finite input never reaches the state ("non_finite"). P is symmetrised after every predict
-(filterpy's update uses the Joseph form, which keeps it positive definite).
+Non-finite input never reaches the state ("non_finite").
+
+The algebra is filterpy's EKF equations written out for the sizes that occur, because at
+10 Hz the general matrix code (an LAPACK inverse of S, the Joseph form's 7x7 products, copies
+of the prior and posterior) was most of the filter's cost. The filterpy object (`_TorpedoEKF`)
+still holds x, P, F and Q and runs the motion model in predict_x; what changed is only how the
+numbers are combined (tests/test_estimator.py checks against filterpy's own update and predict
+over a long sequence with gated and reacquired measurements: same decisions, state and
+covariance to rounding, ~1e-12):
+* predict: P = F P F' + Q (as filterpy, without its prior copies), then P is symmetrised.
+* heading and yaw rate observe one state i: S = P_ii + r is a scalar, K = P[:, i] / S, and
+  P -= P[:, i] P[:, i]' / S (the Joseph form's value for this optimal gain; exactly symmetric).
+* position and velocity (2 rows): S is 2x2 and inverted in closed form; P -= K S K' with
+  K = P H' S^-1, then symmetrised.
+P stays symmetric and, with r > 0, positive definite (P_ii shrinks by the factor r / S).
 
 Late / out-of-order data: the filter keeps, for the last `max_lag_s` of measurement time, every
 measurement with the state and covariance after it, ordered by (timestamp, kind). A measurement
@@ -209,9 +222,11 @@ def _chi_square_quantile(probability: float, dof: int) -> float:
 
 
 class _Kind:
-    """How one measurement kind enters the filter."""
+    """How one measurement kind enters the filter: its model in filterpy's terms (jacobian(x) ->
+    H, hx(x), R, residual(z, hx)), which the 2-row update uses, and for the 1-row kinds the one
+    state it observes (`index`) and its variance `r`."""
 
-    __slots__ = ("name", "jacobian", "hx", "R", "residual", "gate", "observed", "keys")
+    __slots__ = ("name", "jacobian", "hx", "R", "residual", "gate", "observed", "keys", "index", "r")
 
     def __init__(self, name, jacobian, hx, R, residual, observed):
         self.name = name
@@ -222,6 +237,8 @@ class _Kind:
         self.gate = 0.0
         self.observed = observed
         self.keys = {reason: f"{name}_{reason}" for reason in REASONS}
+        self.index = observed[0] if R.shape[0] == 1 else None
+        self.r = float(R[0, 0])
 
 
 class _Entry:
@@ -377,7 +394,7 @@ class NavigationEKF:
             return self._reject(kind, "stale")
         key = (time_s, kind)
         keys = self._keys
-        z = np.array(values)
+        z = values
         if not keys or key > keys[-1]:  # the common case: newer than everything held
             outcome = self._fuse(kind, time_s, z)
             self._history.append(_Entry(time_s, kind, z, self._kf.x, self._kf.P, outcome,
@@ -392,7 +409,7 @@ class NavigationEKF:
         self._prune()
         return outcome != "gated"
 
-    def _insert(self, index: int, kind: int, time_s: float, z: np.ndarray) -> str:
+    def _insert(self, index: int, kind: int, time_s: float, z: tuple[float, ...]) -> str:
         """Fuse an out-of-order measurement at position `index` and replay the later ones."""
         history, kf = self._history, self._kf
         if index == 0:
@@ -430,25 +447,62 @@ class NavigationEKF:
         kf = self._kf
         remaining = time_s - self._time
         while remaining > 0.0:
-            kf.dt = min(remaining, _MAX_PREDICT_STEP_S)
-            kf.predict()
-            remaining -= kf.dt
-        # Symmetrise once per time step (predict made a new array, no snapshot holds it); the
-        # Joseph-form updates in between keep P symmetric to rounding.
+            dt = min(remaining, _MAX_PREDICT_STEP_S)
+            self._predict_step(dt)
+            remaining -= dt
+        # Symmetrise once per time step (predict made a new array, no snapshot holds it).
         P = kf.P
         P += P.T
         P *= 0.5
         self._time = time_s
 
-    def _fuse(self, kind_index: int, time_s: float, z: np.ndarray) -> str:
+    def _predict_step(self, dt: float) -> None:
+        """x and P dt later: filterpy's predict() without its copies of the prior."""
+        kf = self._kf
+        kf.dt = dt
+        kf.predict_x()
+        F = kf.F
+        kf.P = np.dot(F, kf.P).dot(F.T) + kf.Q
+
+    def _measure(self, kind_index: int, z: tuple[float, ...]) -> tuple[float, float]:
+        """One measurement update into new kf.x and kf.P arrays (the old ones stay as they
+        were: the gate's undo and the history's snapshots hold them). Returns the innovation's
+        Mahalanobis distance y' S^-1 y and its squared length y'y. The module doc has the
+        algebra; it is filterpy's update for these sizes."""
+        kf, kind = self._kf, self._kinds[kind_index]
+        x, P = kf.x, kf.P
+        i = kind.index
+        if i is not None:  # one row, H = e_i: S = P_ii + r
+            y = z[0] - x.item(i)
+            if kind_index == HEADING:
+                y = wrap_angle(y)
+            p = P[:, i]
+            si = 1.0 / (P.item(i, i) + kind.r)
+            kf.x = x + (p * si) * y
+            kf.P = P - (p[:, None] * p) * si  # outer(p, p): symmetric to the bit
+            return y * si * y, y * y
+        H = kind.jacobian(x)
+        PHT = np.dot(P, H.T)
+        (a, b), (c, d) = (np.dot(H, PHT) + kind.R).tolist()
+        det = a * d - b * c
+        SI = np.array(((d / det, -b / det), (-c / det, a / det)))
+        K = np.dot(PHT, SI)
+        hx0, hx1 = kind.hx(x).tolist()
+        y = np.array((z[0] - hx0, z[1] - hx1))
+        kf.x = x + np.dot(K, y)
+        P = P - np.dot(K, PHT.T)
+        P += P.T
+        P *= 0.5
+        kf.P = P
+        return float(y.dot(SI).dot(y)), float(y @ y)
+
+    def _fuse(self, kind_index: int, time_s: float, z: tuple[float, ...]) -> str:
         """Predict to time_s, then a gated update; returns the outcome (a counter reason)."""
         if time_s > self._time:
             self._predict_to(time_s)
         kf, kind = self._kf, self._kinds[kind_index]
         x_prior, P_prior = kf.x, kf.P
-        kf.update(z, kind.jacobian, kind.hx, R=kind.R, residual=kind.residual)
-        y = kf.y
-        distance = float(y.dot(kf.SI).dot(y))
+        distance, miss = self._measure(kind_index, z)
         if distance <= kind.gate:
             outcome = "accepted"
         else:
@@ -462,9 +516,9 @@ class NavigationEKF:
             observed = kind.observed
             P[observed, :] = 0.0
             P[:, observed] = 0.0
-            P[observed, observed] = self._initial_variance[observed] + float(y @ y)
+            P[observed, observed] = self._initial_variance[observed] + miss
             kf.P = P
-            kf.update(z, kind.jacobian, kind.hx, R=kind.R, residual=kind.residual)
+            self._measure(kind_index, z)
             outcome = "reacquired"
         self._streaks[kind_index] = 0
         x = kf.x  # update() made a new array: wrapping in place touches no snapshot

@@ -28,10 +28,30 @@ Parts (each writes its section of benchmarks/results/bridge.json; --part all run
             (it hardly moves with machine load, unlike steps/s). Per-step figures are medians
             over --repeats replays; --pin off|on|both runs the loop unpinned and/or with both
             processes on one core.
+  step-cpu  CPU per lockstep step, this tree against a copy of the tree before a change
+            (--baseline DIR, e.g. `git worktree add /tmp/base HEAD`), side by side in one run:
+              bridge   the learner's bridge path without sockets (in_process_cost below: parse,
+                       intake + EKF, observe) on a recorded lockstep run, in worker processes
+                       that import the code of one tree each, --rounds rounds in alternating
+                       order, --repeats replays per worker;
+              station  `auv-sil station --trainer simulated` of each tree as a subprocess, driven
+                       over UDP by the learner's own StationLink in this process exactly as
+                       Learner._talk_to_station does it in lockstep (10 status datagrams, wait
+                       for the verdict, acknowledge the presses), --pairs pairs of
+                       --station-steps-step blocks in alternating order (the fake learner sleeps
+                       --learner-gap-us before each status, as the rest of a learner step would
+                       take); the station's CPU from
+                       /proc/PID/schedstat (ns), and its wake-ups (voluntary context switches).
+              up       the whole stack, `auv-sil up --agent dqnhe --trainer simulated` (seeded)
+                       from each tree, --up-rounds runs each in alternating order: the CPU per
+                       step of sim, learner and station (and their sum) from /proc/PID/schedstat
+                       between the end of episode 1 and the end of episode --up-episodes.
+            Medians over rounds / blocks, and the median of the paired new/baseline ratios.
 
     /tmp/venv/bin/python benchmarks/bench_bridge.py --part all \\
         --tasks line,sinusoid,sinusoid_60,line_follow,sinusoid_follow
     /tmp/venv/bin/python benchmarks/bench_bridge.py --part accuracy --steps 6000 --tasks line
+    /tmp/venv/bin/python benchmarks/bench_bridge.py --part step-cpu --baseline /tmp/base
 """
 
 from __future__ import annotations
@@ -42,6 +62,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import signal
 import socket
 import statistics
@@ -55,7 +76,9 @@ from machine_info import machine  # noqa: E402  (benchmarks/ is sys.path[0])
 os.environ.setdefault("MAVLINK20", "1")
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+# The code under test: this tree, or (for the step-cpu part's baseline workers) another copy.
+CODE = Path(os.environ.get("AUV_SIL_BENCH_TREE") or REPO).resolve()
+sys.path.insert(0, str(CODE))
 
 import numpy as np  # noqa: E402
 
@@ -570,9 +593,299 @@ def part_cost(args) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- step-cpu
+def worker_bridge(args) -> int:
+    """--worker bridge: in_process_cost of the recorded run in --data, with this process's CODE."""
+    import pickle
+
+    data = pickle.loads(Path(args.data).read_bytes())
+    steps_data = data["steps"]
+    pre, steps_data = steps_data[0] + steps_data[1], steps_data[1:]
+    run = {"overrides": data["overrides"], "begins": data["begins"]}
+    print(json.dumps({"code": str(CODE), **in_process_cost(steps_data, pre, run, args.repeats)}))
+    return 0
+
+
+def proc_schedstat_ns(pid: int) -> int:
+    """CPU time of a process so far, ns (/proc/PID/schedstat; all its threads)."""
+    total = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        total += int((task / "schedstat").read_text().split()[0])
+    return total
+
+
+def proc_wakeups(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("voluntary_ctxt_switches:"):
+            return int(line.split()[1])
+    return 0
+
+
+def _paired(new: list[float], base: list[float]) -> dict:
+    ratios = [a / b for a, b in zip(new, base) if b > 0]
+    return {"baseline": round(statistics.median(base), 1), "new": round(statistics.median(new), 1),
+            "new_over_baseline_median_pair_ratio": r4(statistics.median(ratios)) if ratios else None}
+
+
+def step_cpu_bridge(args, trees: dict[str, Path]) -> dict:
+    import pickle
+    import tempfile
+
+    print("step-cpu: recording a lockstep run ...", file=sys.stderr, flush=True)
+    run = closed_loop_run("line", args.cost_steps, keep_all_steps=args.cost_steps + 1)
+    with tempfile.NamedTemporaryFile(suffix=".pickle", delete=False) as f:
+        pickle.dump({"steps": run["recorder"].all, "overrides": run["overrides"],
+                     "begins": run["begins"]}, f)
+        data = f.name
+    per: dict[str, list[dict]] = {name: [] for name in trees}
+    try:
+        for rnd in range(args.rounds):
+            for name in (list(trees) if rnd % 2 == 0 else list(trees)[::-1]):
+                env = {**os.environ, "AUV_SIL_BENCH_TREE": str(trees[name])}
+                done = subprocess.run([sys.executable, __file__, "--worker", "bridge", "--data", data,
+                                       "--repeats", str(args.repeats)], env=env, capture_output=True,
+                                      text=True, check=True)
+                result = json.loads(done.stdout.strip().splitlines()[-1])
+                assert Path(result.pop("code")) == trees[name].resolve(), "worker imported the wrong tree"
+                per[name].append(result)
+                print(f"  bridge round {rnd} {name}: {result}", file=sys.stderr, flush=True)
+    finally:
+        os.unlink(data)
+    out = {"steps_replayed": args.cost_steps, "rounds": args.rounds, "repeats_per_worker": args.repeats,
+           "cpu_us_per_step": {}}
+    for key in per["new"][0]:
+        out["cpu_us_per_step"][key] = _paired([r[key] for r in per["new"]], [r[key] for r in per["baseline"]])
+    return out
+
+
+class _FakeLearner:
+    """The learner's side of the station wire, as Learner._talk_to_station drives it in lockstep."""
+
+    def __init__(self, config, port: int, log_path: Path):
+        from learner.station_link import StationLink
+
+        self.link = StationLink(config.trainer, f"udpin:127.0.0.1:{port}", config.link.system_id,
+                                config.link.component_id, log_path)
+        self.config = config
+        self.rng = np.random.default_rng(7)
+        self.epoch_ms = 0
+        self.episode = 0
+        self.step_in_episode = 0
+        self.transition = 0
+        self.missed = 0
+        self.d = 0.0
+
+    def step(self, episode_steps: int, gap_s: float = 0.0) -> None:
+        if gap_s > 0:  # the rest of the learner's step (bridge, agent, recording) before the status
+            time.sleep(gap_s)
+        if self.step_in_episode == 0 or self.step_in_episode >= episode_steps:
+            self.episode += 1
+            self.step_in_episode = 0
+            self.epoch_ms += 100 * (episode_steps + 10)
+            self.d = float(self.rng.uniform(-15.0, 15.0))
+        self.step_in_episode += 1
+        self.transition += 1
+        k = self.step_in_episode
+        rudder = math.radians(float(self.rng.choice((-20, -10, 0, 10, 20))))
+        self.d = 0.97 * self.d + float(self.rng.normal(0.0, 0.3))
+        course_error = float(self.rng.normal(0.0, 0.3))
+        stamp = self.epoch_ms + 100 * k
+        link = self.link
+        link.status(stamp, {"EPISODE": self.episode, "STEP": k, "EPSILON": 0.5, "D": self.d,
+                            "C": 0.1, "C_D": 0.1 + course_error, "CRS_ERR": course_error,
+                            "RUDDER": rudder, "REWARD": -0.9 * abs(course_error), "LOSS": 0.01})
+        if not link.wait_verdict(stamp, self.config.trainer.sync_timeout_s):
+            self.missed += 1
+        for reward in link.pending:
+            link.resolve(reward, self.transition, [(self.transition, 1.0)], k, self.episode)
+        link.pending = []
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def step_cpu_station(args, trees: dict[str, Path]) -> dict:
+    import tempfile
+
+    config = load_config(CONFIG, [])
+    tmp = Path(tempfile.mkdtemp(prefix="bench_station_"))
+    procs: dict[str, subprocess.Popen] = {}
+    learners: dict[str, _FakeLearner] = {}
+    cpu = {name: [] for name in trees}
+    wakeups = {name: [] for name in trees}
+    learner_cpu = {name: [] for name in trees}
+    try:
+        for name, tree in trees.items():
+            port = free_port()
+            learners[name] = _FakeLearner(config, port, tmp / f"{name}_feedback.jsonl")
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "auv_sil", "station", "--config", str(CONFIG), "--trainer", "simulated",
+                 "--learner", f"udpout:127.0.0.1:{port}"], cwd=tree,
+                env={**os.environ, "PYTHONPATH": str(tree)}, stdout=subprocess.PIPE,
+                stderr=open(tmp / f"{name}_station.log", "w"), text=True)
+        for name, fake in learners.items():
+            if not fake.link.wait_heard(30.0):
+                raise RuntimeError(f"station {name} not heard")
+            for _ in range(200):  # warm-up
+                fake.step(args.episode_steps)
+        for pair in range(args.pairs):
+            for name in (list(trees) if pair % 2 == 0 else list(trees)[::-1]):
+                fake, pid = learners[name], procs[name].pid
+                fake.link.poll(0.0)  # read the heartbeats of the idle block: the station is not "silent"
+                c0, w0, l0 = proc_schedstat_ns(pid), proc_wakeups(pid), time.process_time()
+                for _ in range(args.station_steps):
+                    fake.step(args.episode_steps, args.learner_gap_us * 1e-6)
+                n = args.station_steps
+                cpu[name].append((proc_schedstat_ns(pid) - c0) / n / 1000.0)
+                wakeups[name].append((proc_wakeups(pid) - w0) / n)
+                learner_cpu[name].append((time.process_time() - l0) / n * 1e6)
+            print(f"  station pair {pair}: " + ", ".join(f"{k} {v[-1]:.1f} us/step" for k, v in cpu.items()),
+                  file=sys.stderr, flush=True)
+    finally:
+        summaries = {}
+        for name, proc in procs.items():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+            try:
+                stdout, _ = proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                stdout, _ = proc.communicate()
+            lines = [line for line in (stdout or "").splitlines() if line.startswith("{")]
+            summaries[name] = json.loads(lines[-1]) if lines else None
+        for fake in learners.values():
+            fake.close()
+    logs = {name: [{k: v for k, v in json.loads(line).items() if k != "wall_time"}
+                   for line in (tmp / f"{name}_feedback.jsonl").read_text().splitlines()] for name in trees}
+    shutil.rmtree(tmp, ignore_errors=True)
+    # The same answers: the two feedback logs (what the learner credited, from which press) and
+    # the oracle's statistics. (Link state differs: the station not driven goes quiet.)
+    same = logs["new"] == logs["baseline"] and bool(logs["new"]) and \
+        (summaries.get("new") or {}).get("oracle") == (summaries.get("baseline") or {}).get("oracle")
+    return {"steps_per_block": args.station_steps, "pairs": args.pairs,
+            "learner_gap_us": args.learner_gap_us,
+            "station_cpu_us_per_step": _paired(cpu["new"], cpu["baseline"]),
+            "station_wakeups_per_step": _paired(wakeups["new"], wakeups["baseline"]),
+            "fake_learner_cpu_us_per_step": _paired(learner_cpu["new"], learner_cpu["baseline"]),
+            "verdicts_missed": {k: f.missed for k, f in learners.items()},
+            "same_feedback_and_oracle_stats": same,
+            "station_summaries": summaries}
+
+
+def _children(pid: int) -> dict[str, int]:
+    """{command name: pid} of the `auv-sil up` process's children (python -m auv_sil NAME ...)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) != pid:
+                continue
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if len(argv) > 3 and argv[1:3] == [b"-m", b"auv_sil"]:
+            out[argv[3].decode()] = int(d.name)
+    return out
+
+
+def up_run(tree: Path, episodes: int, tmp: Path) -> dict:
+    """One seeded `auv-sil up --trainer simulated` (DQNHE, line) from `tree`; the CPU per step of
+    each process between the end of episode 1 (start-up excluded) and the end of the last one,
+    from /proc/PID/schedstat sampled when metrics.csv gains a row."""
+    run_dir = tmp / f"up_{tree.name}_{time.monotonic_ns()}"
+    cmd = [sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIG), "--agent", "dqnhe",
+           "--trainer", "simulated", "--episodes", str(episodes), "--run-dir", str(run_dir),
+           "--gcs-port", str(free_port()), "--set", "agent.seed=3", "--set", "episode.seed=3",
+           "--set", "trainer.seed=3"]
+    proc = subprocess.Popen(cmd, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)},
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    metrics = run_dir / "metrics.csv"
+    marks: dict[int, dict[str, int]] = {}  # metrics rows -> {process: CPU ns} when they appeared
+    kids: dict[str, int] = {}
+    try:
+        while proc.poll() is None:
+            if len(kids) < 3:
+                kids = _children(proc.pid)
+            try:
+                rows = max(0, len(metrics.read_text().splitlines()) - 1)
+            except OSError:
+                rows = 0
+            if rows and rows not in marks:
+                try:
+                    marks[rows] = {name: proc_schedstat_ns(pid) for name, pid in kids.items()}
+                except OSError:  # a child exited
+                    pass
+            time.sleep(0.01)
+        stdout = proc.communicate()[0]
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(30)
+    import csv
+
+    with open(metrics) as f:
+        table = list(csv.DictReader(f))
+    first, last = min(marks), max(marks)
+    steps = sum(int(r["steps"]) for r in table[first:last])
+    us = {name: (marks[last][name] - marks[first][name]) / steps / 1000.0
+          for name in ("sim", "learn", "station")}
+    us["sum"] = sum(us.values())
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return {"us_per_step": us, "steps_measured": steps, "episodes_measured": f"{first + 1}-{last}",
+            "metrics": [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in table],
+            "verdicts_missed": summary["learner"]["verdicts_missed"],
+            "steps_per_s": round(steps / sum(float(r["wall_s"]) for r in table[first:last]), 1)}
+
+
+def step_cpu_up(args, trees: dict[str, Path]) -> dict:
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_up_"))
+    runs: dict[str, list[dict]] = {name: [] for name in trees}
+    try:
+        for rnd in range(args.up_rounds):
+            for name in (list(trees) if rnd % 2 == 0 else list(trees)[::-1]):
+                run = up_run(trees[name], args.up_episodes, tmp)
+                runs[name].append(run)
+                print(f"  up round {rnd} {name}: " + ", ".join(f"{k} {v:.0f}" for k, v in run["us_per_step"].items())
+                      + f" us/step ({run['steps_per_s']} steps/s)", file=sys.stderr, flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out = {"episodes": args.up_episodes, "rounds": args.up_rounds,
+           "steps_measured_per_run": runs["new"][0]["steps_measured"],
+           "cpu_us_per_step": {k: _paired([r["us_per_step"][k] for r in runs["new"]],
+                                          [r["us_per_step"][k] for r in runs["baseline"]])
+                               for k in ("sim", "learn", "station", "sum")},
+           "steps_per_s": _paired([r["steps_per_s"] for r in runs["new"]], [r["steps_per_s"] for r in runs["baseline"]]),
+           "verdicts_missed": {k: [r["verdicts_missed"] for r in v] for k, v in runs.items()},
+           "each_tree_the_same_run_after_run": all(r["metrics"] == v[0]["metrics"] for v in runs.values() for r in v),
+           "same_metrics_in_both_trees": runs["new"][0]["metrics"] == runs["baseline"][0]["metrics"]}
+    return out
+
+
+def part_step_cpu(args) -> dict:
+    if args.baseline is None:
+        raise SystemExit("--part step-cpu needs --baseline DIR (a copy of the tree to compare with)")
+    trees = {"baseline": args.baseline.resolve(), "new": CODE}
+    out = {"baseline": str(trees["baseline"]), "new": str(trees["new"])}
+    if args.what in ("bridge", "all"):
+        out["bridge"] = step_cpu_bridge(args, trees)
+        print(f"  bridge: {out['bridge']['cpu_us_per_step']}", file=sys.stderr, flush=True)
+    if args.what in ("station", "all"):
+        out["station"] = step_cpu_station(args, trees)
+        print(f"  station: {out['station']['station_cpu_us_per_step']}", file=sys.stderr, flush=True)
+    if args.what in ("up", "all"):
+        out["up"] = step_cpu_up(args, trees)
+        print(f"  up: {out['up']['cpu_us_per_step']}", file=sys.stderr, flush=True)
+    out["loadavg_at_end"] = list(os.getloadavg())
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--part", choices=["accuracy", "cost", "all"], default="all")
+    p.add_argument("--part", choices=["accuracy", "cost", "all", "step-cpu"], default="all")
     p.add_argument("--steps", type=int, default=36000, help="accuracy: steps per task (36000 = 1 h)")
     p.add_argument("--tasks", type=lambda s: s.split(","), default=["line", "sinusoid"],
                    help=f"accuracy: comma-separated, of {', '.join(TASKS)}")
@@ -585,8 +898,23 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--pin", choices=["off", "on", "both"], default="both",
                    help="cost loop: unpinned, both processes on one core, or both measurements")
+    p.add_argument("--baseline", type=Path, help="step-cpu: the tree to compare with")
+    p.add_argument("--what", choices=["bridge", "station", "up", "all"], default="all",
+                   help="step-cpu: which part")
+    p.add_argument("--up-rounds", type=int, default=3, help="step-cpu up: runs per tree")
+    p.add_argument("--up-episodes", type=int, default=4, help="step-cpu up: episodes per run (the first is not timed)")
+    p.add_argument("--rounds", type=int, default=6, help="step-cpu bridge: worker rounds per tree")
+    p.add_argument("--station-steps", type=int, default=1000, help="step-cpu station: steps per block")
+    p.add_argument("--episode-steps", type=int, default=1000, help="step-cpu station: steps per episode")
+    p.add_argument("--learner-gap-us", type=float, default=2000.0,
+                   help="step-cpu station: the fake learner sleeps this long before each status "
+                        "(the rest of a learner step; 0: back to back)")
+    p.add_argument("--worker", choices=["bridge"], help=argparse.SUPPRESS)
+    p.add_argument("--data", help=argparse.SUPPRESS)
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args()
+    if args.worker == "bridge":
+        return worker_bridge(args)
 
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     stamp = {"command": " ".join(["python", *sys.argv]),
@@ -608,6 +936,13 @@ def main() -> int:
     if args.part in ("cost", "all"):
         results["cost"] = {**part_cost(args), **stamp}
         save()
+    if args.part == "step-cpu":
+        results["step_cpu"] = {**part_step_cpu(args), **stamp}
+        save()
+        print(json.dumps({"command": "bench_bridge", "out": str(args.out), "step_cpu": {
+            k: v.get("cpu_us_per_step", v.get("station_cpu_us_per_step"))
+            for k, v in results["step_cpu"].items() if k in ("bridge", "station", "up")}}))
+        return 0
     print(json.dumps({"command": "bench_bridge", "out": str(args.out),
                       **({"accuracy": {t: {"ekf_pos_rms_m": e["online"]["position_m"]["ekf"]["rms"],
                                            "raw_held_pos_rms_m": e["online"]["position_m"]["raw_held"]["rms"],

@@ -111,6 +111,7 @@ class SimulatedTrainer:
         self._queue: list[tuple[int, int, Judgement]] = []  # (due_ms, order, judgement) heap
         self._order = 0
         self._answers: OrderedDict[tuple[int, int | None, int | None], Verdict] = OrderedDict()
+        self._rng = random.Random()
 
     # --- the public face ---
 
@@ -174,7 +175,8 @@ class SimulatedTrainer:
         if self.tired:
             self.stats.tired_steps += 1
             return
-        rng = random.Random(f"auv-sil trainer {self.cfg.seed} {status.episode} {status.step}")
+        rng = self._rng  # re-seeded: the same stream as random.Random(that string), unallocated
+        rng.seed(f"auv-sil trainer {self.cfg.seed} {status.episode} {status.step}")
         speaks, errs, delay_u = rng.random(), rng.random(), rng.random()
         if speaks >= self.cfg.feedback_probability:
             return

@@ -85,10 +85,11 @@ class StatusAssembler:
         if name not in STATUS_FIELDS:
             return []
         ready = []
-        for stamp in list(self._open):  # a newer step started: older ones are as complete as they get
-            if stamp < time_boot_ms:
-                ready += self._close(stamp)
         entry = self._open.get(time_boot_ms)
+        if len(self._open) > (entry is not None):  # another step is open (if only this one: no)
+            for stamp in list(self._open):  # a newer step started: older ones are as complete as they get
+                if stamp < time_boot_ms:
+                    ready += self._close(stamp)  # (never this step's entry)
         if entry is None:
             entry = self._open[time_boot_ms] = (now, {}, time_boot_ms in self._done)
         entry[1][name] = value

@@ -536,3 +536,70 @@ def test_gating_can_be_switched_off():
     ekf = NavigationEKF(load_config(overrides=["estimator.gate_probability=1"]).estimator)
     ekf.initialize(0.0, 0.0, 0.0, 0.0)
     assert ekf.update_position(0.1, 500.0, 0.0)
+
+
+class FilterpyAlgebra(NavigationEKF):
+    """The same filter with filterpy's own predict() and update() (general matrix code, LAPACK
+    inverse, Joseph form): the algebra the closed-form updates replaced, as the oracle."""
+
+    def _predict_step(self, dt):
+        self._kf.dt = dt
+        self._kf.predict()
+
+    def _measure(self, kind_index, z):
+        kf, kind = self._kf, self._kinds[kind_index]
+        kf.update(np.array(z), kind.jacobian, kind.hx, R=kind.R, residual=kind.residual)
+        y = kf.y
+        return float(y.dot(kf.SI).dot(y)), float(y @ y)
+
+
+def hostile_sequence(duration_s: float, seed: int):
+    """measurements() plus what the gate and the history must handle: heading and velocity
+    outliers, a 60 m jump of the fixes (gated, then reacquired), late (out-of-order) and
+    duplicate deliveries, stale ones and non-finite values. In delivery order."""
+    truth = simulate_truth(duration_s, current=(0.15, -0.2))
+    rng = np.random.default_rng(seed)
+    meas = []
+    for t, kind, values, _ in measurements(truth, seed=seed):
+        if kind == "heading" and rng.random() < 0.02:
+            values = (wrap_angle(values[0] + 0.5),)
+        elif kind == "velocity" and rng.random() < 0.03:
+            values = (values[0] + 1.0, values[1] - 0.5)
+        elif kind == "position" and 0.4 * duration_s < t < 0.4 * duration_s + 14.0:
+            values = (values[0] + 60.0, values[1])
+        meas.append((t, kind, values))
+    arrival = [t + (rng.uniform(0.0, 1.5) if rng.random() < 0.1 else 0.0) for t, *_ in meas]
+    out = []
+    for i in np.argsort(arrival, kind="stable"):
+        out.append(meas[i])
+        if rng.random() < 0.01:
+            out.append(meas[i])  # a duplicate
+        if rng.random() < 0.005:
+            t, kind, values = meas[i]
+            out.append((t - 5.0, kind, values))  # stale
+        if rng.random() < 0.005:
+            t, kind, values = meas[i]
+            out.append((t, kind, (math.nan,) * len(values)))
+    return truth, out
+
+
+def test_closed_form_updates_match_filterpy_over_a_long_hostile_sequence():
+    truth, seq = hostile_sequence(1200.0, seed=31)
+    fast, oracle = new_filter(truth), new_filter(truth)
+    oracle.__class__ = FilterpyAlgebra
+    worst_x = worst_P = 0.0
+    for t, kind, values in seq:
+        assert deliver(fast, t, kind, values) == deliver(oracle, t, kind, values), (t, kind)
+        dx = fast._kf.x - oracle._kf.x
+        dx[2] = wrap_angle(dx[2])
+        worst_x = max(worst_x, float(np.max(np.abs(dx))))
+        worst_P = max(worst_P, float(np.max(np.abs(fast._kf.P - oracle._kf.P) / (1.0 + np.abs(oracle._kf.P)))))
+    assert fast.counters == oracle.counters
+    for reason in ("gated", "reacquired", "duplicate", "stale", "non_finite"):
+        assert sum(v for k, v in fast.counters.items() if k.endswith(reason)) > 0, reason
+    assert fast.counters["position_reacquired"] >= 1 and fast.counters["heading_gated"] > 0
+    assert worst_x < 1e-9 and worst_P < 1e-9, (worst_x, worst_P)
+    a, b = fast.estimate(1200.3), oracle.estimate(1200.3)
+    assert abs(a.north - b.north) < 1e-9 and abs(wrap_angle(a.heading - b.heading)) < 1e-12
+    assert np.allclose(fast.covariance, fast.covariance.T, rtol=0, atol=0)  # exactly symmetric
+    assert np.all(np.linalg.eigvalsh(fast.covariance) > 0)
