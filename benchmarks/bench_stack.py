@@ -62,14 +62,14 @@ def run_up(tree: Path, episodes: int, seed: int) -> dict:
 
 def sweep_steps(experiment_dir: Path) -> int:
     """Lockstep steps of a finished experiment: training (metrics.csv) plus greedy evaluation
-    (eval.csv) episodes of every run."""
+    (eval.csv, eval_steps) episodes of every run."""
     import csv
 
     total = 0
-    for name in ("metrics.csv", "eval.csv"):
+    for name, column in (("metrics.csv", "steps"), ("eval.csv", "eval_steps")):
         for path in experiment_dir.rglob(name):
             with open(path) as f:
-                total += sum(int(float(row["steps"])) for row in csv.DictReader(f))
+                total += sum(int(float(row[column])) for row in csv.DictReader(f))
     return total
 
 

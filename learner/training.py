@@ -46,7 +46,7 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at every evaluation
-EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations"]
+EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps"]
 
 
 class CheckpointError(Exception):
@@ -227,7 +227,8 @@ class Learner:
                "eval_mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
                # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
                "eval_rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
-               "eval_terminations": " ".join(r["termination"] for r in results)}
+               "eval_terminations": " ".join(r["termination"] for r in results),
+               "eval_steps": sum(r["steps"] for r in results)}
         path = self.run_dir / "eval.csv"
         new_file = not path.exists()
         with open(path, "a", newline="") as f:

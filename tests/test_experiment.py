@@ -37,7 +37,9 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
             with open(run / "metrics.csv") as f:
                 assert len(list(csv.DictReader(f))) == 4
             with open(run / "eval.csv") as f:
-                assert [r["episode"] for r in csv.DictReader(f)] == ["2", "4"]
+                evals = list(csv.DictReader(f))
+            assert [r["episode"] for r in evals] == ["2", "4"]
+            assert all(int(r["eval_steps"]) >= len(r["eval_terminations"].split()) for r in evals)
             assert (run / "trajectories" / "episode_0001.csv").exists()
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
