@@ -54,6 +54,9 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine_info import machine  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from auv_sil.launcher import last_json  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "soak.json"
 ROLES = ("sim", "learner", "station")
@@ -243,16 +246,6 @@ def slope_per_1e5(points: list[tuple[int, float]]) -> float:
     if sxx == 0:
         return math.nan
     return sum((p[0] - mx) * (p[1] - my) for p in points) / sxx * 1e5
-
-
-def last_json(text: str) -> dict[str, Any] | None:
-    for line in reversed(text.splitlines()):
-        if line.startswith("{"):
-            try:
-                return json.loads(line)
-            except json.JSONDecodeError:
-                return None
-    return None
 
 
 # ----------------------------------------------------------------------------- main

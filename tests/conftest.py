@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -114,3 +115,37 @@ def sim_factory(tmp_path):
     yield make
     for h in made:
         h.close()
+
+
+def mavproxy_executable() -> str:
+    """The mavproxy.py of this venv (or on PATH); skips the test without it."""
+    for candidate in (Path(sys.executable).parent / "mavproxy.py", shutil.which("mavproxy.py")):
+        if candidate and Path(candidate).exists():
+            return str(candidate)
+    pytest.skip("mavproxy.py not installed")
+
+
+class MavProxy:
+    """MAVProxy as a relay (`--daemon --non-interactive`): --master=udpin:PORT, --out=udpout:PORT.
+    Its output goes to a file (an unread pipe would block it); `stop()` returns it."""
+
+    def __init__(self, state_dir: Path, vehicle_port: int, client_port: int, *extra: str):
+        state_dir.mkdir(parents=True, exist_ok=True)
+        self._out = tempfile.TemporaryFile("w+")
+        self.proc = subprocess.Popen(
+            [sys.executable, mavproxy_executable(), "--daemon", "--non-interactive",
+             f"--master=udpin:127.0.0.1:{vehicle_port}", f"--out=udpout:127.0.0.1:{client_port}",
+             f"--state-basedir={state_dir}", *extra],
+            cwd=state_dir, stdin=subprocess.DEVNULL, stdout=self._out, stderr=subprocess.STDOUT, text=True)
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._out.seek(0)
+        return self._out.read()
+

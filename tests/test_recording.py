@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -21,7 +20,7 @@ from auv_sil.config import ConfigError, dump_config, load_config
 from auv_sil.mav import MAV_CMD_SIM_RESET, PWM_IGNORE, mavlink
 from auv_sil.recording import Recorder, merge_parts, part_path, recording_id_for
 from autopilot_bridge.paths import make_path
-from conftest import CONFIGS, REPO, Proc, client, command, free_udp_port, wait_for
+from conftest import CONFIGS, REPO, MavProxy, Proc, client, command, free_udp_port, wait_for
 
 STEP_ENTITIES = ["/world/auv/truth", "/world/auv/estimate", "/world/auv/estimate/uncertainty",
                  "/world/auv/heading", "/world/los/S", "/world/los/P", "/world/los/d",
@@ -258,22 +257,10 @@ def test_replay_of_a_simulator_tlog_draws_track_truth_path_rudder_and_events(tmp
     assert after_reset and math.dist(after_reset[0]["Points2D:positions"][0], [0.0, 0.0]) < 1.0
 
 
-def mavproxy_executable() -> str:
-    candidate = Path(sys.executable).parent / "mavproxy.py"
-    if not candidate.exists():
-        pytest.skip("mavproxy.py not installed")
-    return str(candidate)
-
-
 def test_replay_of_a_mavproxy_tlog_keeps_only_the_vehicle(tmp_path):
-    exe = mavproxy_executable()
     vehicle_port, client_port = free_udp_port(), free_udp_port()
     state = tmp_path / "mavproxy"
-    state.mkdir()
-    mavproxy = subprocess.Popen(
-        [sys.executable, exe, "--daemon", "--non-interactive", f"--master=udpin:127.0.0.1:{vehicle_port}",
-         f"--out=udpout:127.0.0.1:{client_port}", f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
-        cwd=state, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    mavproxy = MavProxy(state, vehicle_port, client_port, f"--logfile={state / 'mav.tlog'}")
     conn = client(client_port)
     sim = None
     try:
@@ -282,13 +269,7 @@ def test_replay_of_a_mavproxy_tlog_keeps_only_the_vehicle(tmp_path):
     finally:
         code = sim.stop() if sim is not None else None
         conn.close()
-        if mavproxy.poll() is None:
-            mavproxy.send_signal(signal.SIGTERM)
-        try:
-            mavproxy.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            mavproxy.kill()
-            mavproxy.communicate()
+        mavproxy.stop()
     assert code == 0, sim.stderr[-2000:]
     tlog = state / "mav.tlog"
     assert tlog.exists() and tlog.stat().st_size > 0, sorted(p.name for p in state.rglob("*"))

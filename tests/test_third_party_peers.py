@@ -5,10 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import shutil
-import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -18,7 +14,7 @@ import pytest
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import PWM_IGNORE, mavlink
 from auv_sil.sections.sim import SimConfig
-from conftest import CONFIGS, Proc, client, command, free_udp_port, wait_for
+from conftest import CONFIGS, MavProxy, Proc, client, command, free_udp_port, wait_for
 
 HEADING_NOISE_DEG = 0.5  # configs/line.yaml sensors.heading_noise_deg
 POSITION_NOISE_M = 1.0  # configs/line.yaml sensors.position_noise_m
@@ -182,13 +178,6 @@ def test_mavsdk_ground_station_sees_a_submarine_whose_telemetry_matches_truth(tm
     assert max(abs(e) for e in heading_errors) < 6 * HEADING_NOISE_DEG, heading_errors
 
 
-def mavproxy_executable() -> str:
-    for candidate in (Path(sys.executable).parent / "mavproxy.py", shutil.which("mavproxy.py")):
-        if candidate and Path(candidate).exists():
-            return str(candidate)
-    pytest.skip("mavproxy.py not installed")
-
-
 def drive(conn, seconds: float, rc_pwm: int | None = None) -> tuple[float, int]:
     """(last SIM_STATE yaw, highest rudder servo PWM) within `seconds`, sending RC override at
     10 Hz on channel 1 if rc_pwm."""
@@ -211,14 +200,8 @@ def drive(conn, seconds: float, rc_pwm: int | None = None) -> tuple[float, int]:
 
 
 def test_mavproxy_relays_between_the_simulator_and_a_controller_that_steers_through_it(tmp_path):
-    exe = mavproxy_executable()
     vehicle_port, client_port = free_udp_port(), free_udp_port()
-    state_dir = tmp_path / "mavproxy"
-    state_dir.mkdir()
-    mavproxy = subprocess.Popen(
-        [sys.executable, exe, "--daemon", "--non-interactive", f"--master=udpin:127.0.0.1:{vehicle_port}",
-         f"--out=udpout:127.0.0.1:{client_port}", f"--state-basedir={state_dir}"],
-        cwd=state_dir, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    mavproxy = MavProxy(tmp_path / "mavproxy", vehicle_port, client_port)
     conn = client(client_port)
     sim = None
     try:
@@ -237,12 +220,6 @@ def test_mavproxy_relays_between_the_simulator_and_a_controller_that_steers_thro
     finally:
         code = sim.stop() if sim is not None else None
         conn.close()
-        if mavproxy.poll() is None:
-            mavproxy.send_signal(signal.SIGTERM)
-        try:
-            out, _ = mavproxy.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            mavproxy.kill()
-            out, _ = mavproxy.communicate()
+        out = mavproxy.stop()
     assert code == 0, sim.stderr[-2000:]
     assert "Detected vehicle 1:1" in out, out[-2000:]
