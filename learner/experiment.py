@@ -380,17 +380,18 @@ def plot_ablation(plan: Plan) -> Path:
     fig, (ax_conv, ax_err) = plt.subplots(1, 2, figsize=(10, 4))
     for x, label in enumerate(labels):
         jobs = [j for j in plan.jobs if j.label == label]
-        for job in jobs:
+        for k, job in enumerate(jobs):
+            at = x + 0.08 * (k - (len(jobs) - 1) / 2)  # seeds side by side, not on top of each other
             evals, _ = job_evaluations(plan, job)
             converged = episodes_to_converge(evals)
-            ax_conv.plot(x, job.episodes if converged is None else converged, "x" if converged is None else "o",
+            ax_conv.plot(at, job.episodes if converged is None else converged, "x" if converged is None else "o",
                          color="tab:red" if converged is None else "tab:blue")
             if len(evals) >= 2:
-                ax_err.plot(x, statistics.fmean(e for _, e in evals[-2:]), "o", color="tab:blue")
+                ax_err.plot(at, statistics.fmean(e for _, e in evals[-2:]), "o", color="tab:blue")
     for ax, ylabel in ((ax_conv, "episodes to converge (x: not converged)"),
                        (ax_err, "final greedy mean |d| (m)")):
         ax.set_xticks(range(len(labels)), [label.split("=", 1)[1] for label in labels])
-        ax.set_xlabel(name)
+        ax.set_xlabel(ABLATIONS[name][0] if name in ABLATIONS else name)
         ax.set_ylabel(ylabel)
     fig.suptitle(f"ablation: {name} ({plan.jobs[0].task}, {plan.jobs[0].agent.upper()}, "
                  f"{len(plan.jobs) // len(labels)} seeds)")
