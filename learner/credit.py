@@ -84,6 +84,22 @@ class HumanCredit:
         while self.spans[0].end_time < end_time - self.history_s:
             self.spans.popleft()
 
+    def record_if_possible(self, transition_id: int, start_time: float, end_time: float) -> bool:
+        """`record`, unless the vehicle clock did not advance over the step or went back before
+        the previous one ended (a clock reset, or telemetry from something else claiming to be
+        the vehicle): then nothing is recorded, a clock that went back clears the history (what
+        was recorded no longer matches the vehicle's times), and the result is False. Human
+        rewards for such a step are refused as having no step, not credited somewhere wrong."""
+        if self.spans and start_time < self.spans[-1].end_time:
+            self.clear()
+            return False
+        if not end_time > start_time:
+            if end_time < start_time:
+                self.clear()
+            return False
+        self.record(transition_id, start_time, end_time)
+        return True
+
     def clear(self) -> None:
         self.spans.clear()
 

@@ -99,6 +99,7 @@ class Learner:
         self.episode = 0
         self.stop_requested = False
         self.verdicts_missed = 0
+        self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
         if resume:
             self._restore(load_checkpoint(run_dir / CHECKPOINT))
@@ -184,6 +185,7 @@ class Learner:
             "steps": self.agent.steps, "updates": self.agent.updates,
             "human_refused": self.station.refused if self.station else 0,
             "verdicts_missed": self.verdicts_missed, "link_losses": self.link_losses,
+            "clock_anomalies": self.clock_anomalies,
             "station_losses": self.station.station_losses if self.station else 0,
             "station_reconnects": self.station.reconnects if self.station else 0,
             "wall_time_s": round(time.monotonic() - started, 2),
@@ -261,7 +263,12 @@ class Learner:
             steps += 1
             reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
             tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL)
-            self.credit.record(tid, obs.time_s, next_obs.time_s)
+            if not self.credit.record_if_possible(tid, obs.time_s, next_obs.time_s):
+                self.clock_anomalies += 1
+                if self.clock_anomalies in (1, 10, 100, 1000):  # say so, without a line per step
+                    log.warning("vehicle clock did not advance over step %d (%.3f -> %.3f s): no human "
+                                "credit for it (%d such steps so far)", self.agent.steps, obs.time_s,
+                                next_obs.time_s, self.clock_anomalies)
             if self.station is not None:
                 self._talk_to_station(episode, steps, obs, rudder, next_obs.reward, epsilon, stats)
             loss = self.agent.update_if_due()

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import pytest
 from rerun.chunk import RrdReader
@@ -89,17 +90,10 @@ def test_every_ablation_level_is_a_valid_config_that_changes_its_key(name):
 def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
     """`--backend ray`: each job (its own three-process stack) runs on a worker of a local Ray
     instance that this test starts (in its own process group) and stops by that group."""
-    port = free_tcp_port()
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # AF_UNIX paths must stay under 108 bytes
-    head = subprocess.Popen([sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block",
-                             f"--port={port}", "--num-cpus=2", "--include-dashboard=false", f"--temp-dir={temp}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    head, port = start_ray_head(temp, env)
     try:
-        deadline = time.monotonic() + 120
-        while not port_open(port):
-            assert head.poll() is None and time.monotonic() < deadline, "ray head did not start"
-            time.sleep(0.5)
         out = tmp_path / "exp"
         done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--tasks", "line",
                                "--agents", "dqne", "dqnhe", "--backend", "ray", "--address", f"127.0.0.1:{port}",
@@ -111,12 +105,41 @@ def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
         for agent in ("dqne", "dqnhe"):
             assert (out / "runs" / f"line__{agent}__seed0" / "done.json").exists()
     finally:
-        os.killpg(head.pid, signal.SIGTERM)  # the head and the raylets it started, nothing else
-        try:
-            head.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
+        stop_process_group(head)
         shutil.rmtree(temp, ignore_errors=True)
+
+
+def start_ray_head(temp: str, env: dict) -> tuple[subprocess.Popen, int]:
+    """A local Ray head in its own process group, and its GCS port. Tried twice: on a loaded
+    2-core machine `ray start` can give up on its own start-up timeouts."""
+    log = Path(temp) / "ray-start.log"
+    for attempt in range(2):
+        port = free_tcp_port()
+        with open(log, "w") as out:
+            head = subprocess.Popen(
+                [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}",
+                 "--num-cpus=2", "--include-dashboard=false", f"--temp-dir={temp}"],
+                stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while head.poll() is None and not port_open(port) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        if head.poll() is None and port_open(port):
+            return head, port
+        stop_process_group(head)
+    raise AssertionError(f"ray head did not start twice; its output:\n{log.read_text()[-3000:]}")
+
+
+def stop_process_group(proc: subprocess.Popen) -> None:
+    """SIGTERM the process group `proc` leads (the head and the raylets it started, nothing else)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:  # the group is gone already
+        return
+    try:
+        proc.wait(60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def port_open(port: int) -> bool:

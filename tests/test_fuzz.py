@@ -223,6 +223,59 @@ def test_learner_process_survives_fuzz_on_its_station_endpoint(tmp_path):
     assert json.loads(done.stdout.strip().splitlines()[-1])["episodes_done"] == 1
 
 
+def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_bad_frame(tmp_path):
+    """`auv-sil learn` whose vehicle endpoint (--master udpin) receives garbage from a third
+    address beside the real simulator's telemetry the whole run: it trains its episode, and its
+    link's bad-frame counter equals the bad frames in what was sent (a reference parse)."""
+    learner_port = free_udp_port()
+    with open(tmp_path / "sim.log", "w") as sim_log:
+        sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIGS / "line.yaml"),
+                                "--lockstep", "--out", f"udpout:127.0.0.1:{learner_port}", "--tlog", ""],
+                               cwd=tmp_path, stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    stop = threading.Event()
+    sent, bad, episodes_at_blast_end = [0], [0], [None]
+
+    def rows(path: Path) -> int:
+        return max(len(path.read_text().splitlines()) - 1, 0) if path.exists() else 0
+
+    def blast() -> None:
+        fuzzer, ref = FrameFuzzer(seed=11), ReferenceConn()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.is_set() and sent[0] < 1000:
+                datagram = fuzzer.datagram()[1]
+                bad[0] += reference_parse(ref, datagram)[1]
+                s.sendto(datagram, ("127.0.0.1", learner_port))
+                sent[0] += 1
+                time.sleep(0.0005)  # a few per step: well within the socket buffer, no kernel drops
+        episodes_at_blast_end[0] = rows(tmp_path / "run" / "metrics.csv")
+
+    thread = threading.Thread(target=blast, daemon=True)
+    try:
+        learner = subprocess.Popen(
+            [sys.executable, "-m", "auv_sil", "learn", "--config", str(CONFIGS / "line.yaml"), "--agent", "dqne",
+             "--episodes", "10", "--master", f"udpin:127.0.0.1:{learner_port}", "--run-dir", str(tmp_path / "run"),
+             "--log-level", "INFO"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60  # start once it trains (its port is bound, the link is up)
+        while not (tmp_path / "run" / "learner.tlog").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        thread.start()
+        out, err = learner.communicate(timeout=240)
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join()
+        sim.send_signal(2)
+        sim.wait(timeout=20)
+    assert learner.returncode == 0 and "Traceback" not in err, err[-3000:]
+    assert json.loads(out.strip().splitlines()[-1])["episodes_done"] == 10
+    # a whole episode ran after the last datagram: it polled its socket empty many times since
+    assert sent[0] == 1000 and bad[0] > 1000 and episodes_at_blast_end[0] < 9
+    link = json.loads(err.split("link summary: ", 1)[1].splitlines()[0])
+    assert link["bad_data"] == bad[0]
+
+
 # --------------------------------------------------------------------------- read_messages properties
 def parse(*datagrams: bytes) -> list[tuple[list, int]]:
     conn = ReferenceConn()

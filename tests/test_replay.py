@@ -197,3 +197,13 @@ def test_apply_human_reward_patches_weighted_and_skips_overwritten():
     assert apply_human_reward(buffer, result, 0.8) == 2
     np.testing.assert_allclose(buffer.human_rewards[[2, 3]], [0.2, 0.2], rtol=1e-6)
     assert buffer.human_rewards[[0, 1]].tolist() == [0.0, 0.0]
+
+
+def test_a_step_over_which_the_vehicle_clock_stood_still_or_went_back_gets_no_credit():
+    credit = HumanCredit("step")
+    steps_at_10hz(credit, 5)  # transitions 0..4 over [100.0, 100.5)
+    assert not credit.record_if_possible(5, 100.5, 100.5)  # no time passed: nothing to credit
+    assert credit.assign(100.25).assignments == ((2, 1.0),)  # the history stands
+    assert not credit.record_if_possible(6, 0.0, 0.1)  # back to 0 s: another clock, history cleared
+    assert not credit.assign(100.25).credited
+    assert credit.record_if_possible(7, 0.1, 0.2) and credit.assign(0.15).assignments == ((7, 1.0),)
