@@ -53,10 +53,73 @@ def station_run(count: int, seed: int) -> dict:
                 "pending_rewards": len(station.pending)}
 
 
+def gcs_run(count: int, seed: int) -> dict:
+    """The ground station's endpoint (its link to the learner), in-process: tests/test_fuzz.py."""
+    from test_fuzz import fuzz_ground_station
+
+    started = time.monotonic()
+    try:
+        station, bad = fuzz_ground_station(count, seed)
+    except Exception as err:
+        return {"datagrams": count, "crashed": f"{type(err).__name__}: {err}"}
+    counted = station.summary()["bad_frames"]
+    return {"datagrams": count, "crashed": None, "wall_s": round(time.monotonic() - started, 2),
+            "bad_frames_in_datagrams": bad, "bad_frames_counted": counted, "ok": counted == bad}
+
+
+def learner_vehicle_run(count: int, seed: int, per_step: int = 10) -> dict:
+    """The learner's vehicle endpoint (VehicleLink, udpin) stepping a live `sim --lockstep` while
+    fuzz datagrams arrive from another address, `per_step` before each step."""
+    import socket
+    import subprocess
+
+    from auv_sil.config import load_config
+    from autopilot_bridge.link import VehicleLink
+    from conftest import free_udp_port
+    from fuzz_frames import ReferenceConn, reference_parse
+
+    port = free_udp_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        with open(Path(tmp) / "sim.log", "w") as sim_log:
+            sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(REPO / "configs" / "line.yaml"),
+                                    "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--tlog", ""],
+                                   stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        link = VehicleLink(load_config(None).link, master=f"udpin:127.0.0.1:{port}")
+        fuzzer, ref, bad, steps, error = FrameFuzzer(seed), ReferenceConn(), 0, 0, None
+        started = time.monotonic()
+        try:
+            link.wait_vehicle(timeout_s=30)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                for i in range(count):
+                    datagram = fuzzer.datagram()[1]
+                    bad += reference_parse(ref, datagram)[1]
+                    sock.sendto(datagram, ("127.0.0.1", port))
+                    if i % per_step == per_step - 1:
+                        link.step(0.1 * ((steps % 20) - 10) / 10)
+                        steps += 1
+            for _ in range(20):  # what is still queued
+                link.step(0.0)
+                steps += 1
+        except Exception as err:  # a crash of the endpoint is the finding
+            error = f"{type(err).__name__}: {err}"
+        finally:
+            link.close()
+            sim.send_signal(2)
+            sim.wait(timeout=20)
+        return {"datagrams": count, "crashed": error, "steps": steps, "wall_s": round(time.monotonic() - started, 2),
+                "bad_frames_in_datagrams": bad, "bad_frames_counted": link.stats.bad_data,
+                "link": link.summary(), "ok": error is None and link.stats.bad_data == bad}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=100_000)
-    parser.add_argument("--station-count", type=int, default=20_000)
+    parser.add_argument("--station-count", type=int, default=100_000,
+                        help="datagrams into the learner's station endpoint (0: skip)")
+    parser.add_argument("--gcs-count", type=int, default=100_000,
+                        help="datagrams into the ground station's endpoint (0: skip)")
+    parser.add_argument("--learner-count", type=int, default=100_000,
+                        help="datagrams into the learner's vehicle endpoint while it steps a live simulator (0: skip)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--sync-every", type=int, default=250)
     parser.add_argument("--with-known-bugs", action="store_true")
@@ -89,10 +152,15 @@ def main() -> None:
         "fuzz_wall_s": round(sum(r["fuzz_wall_s"] for r in runs), 2), "runs": runs,
         "stderr_tail": "".join(r["stderr_tail"] for r in runs)}
     station = station_run(args.station_count, args.seed) if args.station_count else None
+    gcs = gcs_run(args.gcs_count, args.seed) if args.gcs_count else None
+    learner = learner_vehicle_run(args.learner_count, args.seed) if args.learner_count else None
+    for name, part in (("ground station", gcs), ("learner vehicle endpoint", learner)):
+        if part:
+            print(name, json.dumps(part), flush=True)
     record = {"benchmark": "fuzz", "date": started.isoformat(timespec="seconds"), "machine": info,
               "command": "python benchmarks/fuzz_endpoints.py " + " ".join(sys.argv[1:]),
               "wall_s": round(time.monotonic() - started_s, 1),
-              "simulator": sim, "station": station}
+              "simulator": sim, "station": station, "ground_station": gcs, "learner_vehicle": learner}
     RESULTS.parent.mkdir(exist_ok=True)
     out = RESULTS if not args.chunk else RESULTS.with_name("fuzz_chunked.json")
     out.write_text(json.dumps(record, indent=2, default=str) + "\n")

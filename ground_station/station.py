@@ -316,7 +316,7 @@ class Station:
             "unsent": c.unsent, "pending": len(self.in_flight), "retries": c.retries,
             "datagrams_sent": c.sends, "duplicate_acks": c.duplicate_acks, "none_sent": c.none_sent,
             "statuses": c.statuses, "link": self.link_state(), "link_downs": c.link_downs,
-            "reconnects": c.reconnects,
+            "reconnects": c.reconnects, "bad_frames": c.bad_frames,
         }
 
     def close(self) -> None:

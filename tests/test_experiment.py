@@ -90,7 +90,9 @@ def test_every_ablation_level_is_a_valid_config_that_changes_its_key(name):
 def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
     """`--backend ray`: each job (its own three-process stack) runs on a worker of a local Ray
     instance that this test starts (in its own process group) and stops by that group."""
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    # Ray >= 2.61 turns token authentication on by default; this throwaway cluster on 127.0.0.1
+    # (and the client that joins it) runs without, rather than writing a token to ~/.ray
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # AF_UNIX paths must stay under 108 bytes
     head, port = start_ray_head(temp, env)
     try:

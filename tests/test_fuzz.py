@@ -185,6 +185,37 @@ def test_station_endpoint_counts_bad_frames(tmp_path):
     assert getattr(station, "bad_frames", None) == expected["bad"]
 
 
+def fuzz_ground_station(count: int, seed: int):
+    """Fuzz datagrams into a ground station's endpoint (`auv-sil station`'s link to the
+    learner, whose port is the one its first heartbeat went out from); (station, bad frames sent)."""
+    from ground_station.station import Station
+
+    station = Station(f"udpout:127.0.0.1:{free_udp_port()}")  # nobody listens there: only the fuzz talks
+    station.poll(0.0)  # its first heartbeat binds the socket
+    port = station.conn.port.getsockname()[1]
+    fuzzer, ref, bad = FrameFuzzer(seed), ReferenceConn(255, 190), 0
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            for i in range(count):
+                datagram = fuzzer.datagram()[1]
+                bad += reference_parse(ref, datagram)[1]
+                sock.sendto(datagram, ("127.0.0.1", port))
+                if i % 4 == 3:
+                    station.poll(0.0)
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                station.poll(0.05)
+        return station, bad
+    finally:
+        station.close()
+
+
+def test_ground_station_endpoint_survives_fuzz_and_counts_every_bad_frame():
+    station, bad = fuzz_ground_station(FUZZ_COUNT, seed=12)
+    assert bad > FUZZ_COUNT // 4
+    assert station.summary()["bad_frames"] == bad
+
+
 def test_learner_process_survives_fuzz_on_its_station_endpoint(tmp_path):
     """`auv-sil learn` with a station endpoint that receives garbage the whole run."""
     sim_port, station_port = free_udp_port(), free_udp_port()
