@@ -423,14 +423,19 @@ class Recorder:
                 self._now[name] = value
                 stream.set_time(name, **{TIMELINES[name]: value})
 
+    @staticmethod
+    def _stamps(time_s: float | None, step: int | None, episode: int | None) -> dict[str, float | int]:
+        """The timeline values of one entry off the current step (the ones given)."""
+        return {name: int(value) if TIMELINES[name] == "sequence" else float(value)
+                for name, value in (("sim_time", time_s), ("step", step), ("episode", episode))
+                if value is not None}
+
     def _at(self, time_s: float | None, step: int | None, episode: int | None) -> list[str]:
         """Set timelines for one entry off the current step; `_back` undoes it."""
-        stream, changed = self.stream, []
-        for name, value in (("sim_time", time_s), ("step", step), ("episode", episode)):
-            if value is not None:
-                stream.set_time(name, **{TIMELINES[name]: float(value) if name == "sim_time" else int(value)})
-                changed.append(name)
-        return changed
+        stamps = self._stamps(time_s, step, episode)
+        for name, value in stamps.items():
+            self.stream.set_time(name, **{TIMELINES[name]: value})
+        return list(stamps)
 
     def _back(self, changed: list[str]) -> None:
         for name in changed:
@@ -567,10 +572,7 @@ class Recorder:
         judges (`time_s`), and a marker in the scene at `position` (north, east) when given."""
         if self.stream is None:
             return
-        now = dict(self._now)  # the judged moment, not the current step (batched like a step)
-        for name, stamp in (("sim_time", time_s), ("step", step), ("episode", episode)):
-            if stamp is not None:
-                now[name] = int(stamp) if TIMELINES[name] == "sequence" else float(stamp)
+        now = {**self._now, **self._stamps(time_s, step, episode)}  # the judged moment, batched like a step
         self._add("plots/human_reward", "scalar", float(value), now)
         if position is not None:
             color = COLORS["good"] if value > 0 else COLORS["bad"]

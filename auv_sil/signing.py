@@ -80,10 +80,10 @@ def _check_signature(mav: mavlink.MAVLink, msgbuf: bytearray, src_system: int, s
     stream = (link_id, src_system, src_component)
     last = signing_state.stream_timestamps.get(stream)
     if last is not None and timestamp <= last:
-        signing_state.replay_count = getattr(signing_state, "replay_count", 0) + 1
+        signing_state.replay_count += 1  # set by sign(), which installs this check
         return False  # a replay, or an old frame
     if last is None and timestamp + 6_000_000 < signing_state.timestamp:
-        signing_state.replay_count = getattr(signing_state, "replay_count", 0) + 1
+        signing_state.replay_count += 1  # set by sign(), which installs this check
         return False  # a new stream more than a minute in the past
     signing_state.stream_timestamps[stream] = timestamp
     signing_state.timestamp = max(signing_state.timestamp, timestamp)
@@ -123,8 +123,6 @@ def resign(mav: mavlink.MAVLink, frame: bytes) -> bytes:
 
 def resign_all(mav: mavlink.MAVLink, frames: list[bytes]) -> list[bytes]:
     """`resign` each frame, in order (their timestamps increase in the same order)."""
-    if not mav.signing.sign_outgoing or mav.signing.secret_key is None:
-        return list(frames)
     return [resign(mav, frame) for frame in frames]
 
 

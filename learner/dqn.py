@@ -86,10 +86,7 @@ def copy_params(params: Params) -> Params:
 
 def forward(params: Params, x: np.ndarray) -> np.ndarray:
     """Q-values: the MLP's forward pass (ReLU between layers)."""
-    for W, b in params[:-1]:
-        x = np.maximum(x @ W + b, 0.0)
-    W, b = params[-1]
-    return x @ W + b
+    return forward_keeping_inputs(params, x)[0]
 
 
 def forward_keeping_inputs(params: Params, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:

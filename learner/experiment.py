@@ -312,6 +312,31 @@ def curve_band(curves: dict[int, list[float]]) -> tuple[list[int], list[float], 
             [0.0 if math.isnan(s[1]) else s[1] for s in stats_])
 
 
+def first_seed_jobs(plan: Plan, task: str) -> dict[str, Job]:
+    """agent -> its lowest-seed paper job (no label) on `task`, in AGENTS order: the run whose
+    trajectories the figures show."""
+    jobs = [j for j in plan.jobs if j.task == task and not j.label]
+    return {agent: min((j for j in jobs if j.agent == agent), key=lambda j: j.seed)
+            for agent in AGENTS if any(j.agent == agent for j in jobs)}
+
+
+def run_path(plan: Plan, job: Job) -> Any:
+    """The target path the run used (its config.yaml; the task's config before it ran)."""
+    from auv_sil.config import load_config
+    from autopilot_bridge.paths import make_path
+
+    run_config = plan.out / "runs" / job.name / "config.yaml"
+    return make_path(load_config(run_config if run_config.exists() else config_file(job.task)).path)
+
+
+def trajectories(plan: Plan, job: Job) -> dict[int, list[dict[str, str]]]:
+    """episode -> the run's recorded track (trajectories/*.csv rows), for the paper's episodes
+    that it recorded."""
+    tracks = {episode: read_csv(plan.out / "runs" / job.name / "trajectories" / f"episode_{episode:04d}.csv")
+              for episode in TRAJECTORY_EPISODES.get(job.task, ())}
+    return {episode: track for episode, track in tracks.items() if track}
+
+
 def plot(plan: Plan) -> list[Path]:
     """The paper's figures: trajectories, tracking error and cumulative reward with 95% CI."""
     import matplotlib
@@ -319,27 +344,20 @@ def plot(plan: Plan) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from auv_sil.config import load_config
-    from autopilot_bridge.paths import make_path
-
     figures = []
     tasks = sorted({j.task for j in plan.jobs})
     for task in tasks:
-        jobs = [j for j in plan.jobs if j.task == task and not j.label]
-        agents = [a for a in AGENTS if any(j.agent == a for j in jobs)]
+        shown = first_seed_jobs(plan, task)
+        agents = list(shown)
         # trajectories of the first seed at the paper's episodes, over the path that run used
         fig, axes = plt.subplots(1, len(agents), figsize=(5 * len(agents), 4.5), squeeze=False)
         for ax, agent in zip(axes[0], agents):
-            job = min((j for j in jobs if j.agent == agent), key=lambda j: j.seed)
-            run_config = plan.out / "runs" / job.name / "config.yaml"
-            path = make_path(load_config(run_config if run_config.exists() else config_file(task)).path)
-            pts = path.sample(400)
+            job = shown[agent]
+            pts = run_path(plan, job).sample(400)
             ax.plot([p[1] for p in pts], [p[0] for p in pts], "k--", lw=1.5, label="target")
-            for episode in TRAJECTORY_EPISODES[task]:
-                track = read_csv(plan.out / "runs" / job.name / "trajectories" / f"episode_{episode:04d}.csv")
-                if track:
-                    ax.plot([float(r["east"]) for r in track], [float(r["north"]) for r in track],
-                            lw=1, label=f"episode {episode}")
+            for episode, track in trajectories(plan, job).items():
+                ax.plot([float(r["east"]) for r in track], [float(r["north"]) for r in track],
+                        lw=1, label=f"episode {episode}")
             ax.set_title(f"{agent.upper()} ({task}, seed {job.seed})")
             ax.set_xlabel("east (m)")
             ax.set_ylabel("north (m)")
@@ -439,7 +457,6 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
             baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes)
     rows = summarize(plan, baselines)
     write_table(rows, plan.out)
-    figures = []
     if not any(j.label for j in plan.jobs):
         from learner.experiment_rerun import record_figures
 

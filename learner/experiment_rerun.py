@@ -18,16 +18,14 @@ import numpy as np
 import rerun as rr
 
 from auv_sil.recording import recording_id_for, scene_xy
-from learner.experiment import AGENTS, TRAJECTORY_EPISODES, Plan, config_file, curve_band, learning_curves, read_csv
+from learner.experiment import (AGENTS, Plan, curve_band, first_seed_jobs, learning_curves, run_path,
+                               trajectories)
 
 SERIES = (("tracking_error", "mean_abs_d_m", AGENTS), ("cumulative_reward", "env_return", ("dqne", "dqnhe")))
 
 
 def record_figures(plan: Plan) -> Path:
     """Write `<out>/experiment.rrd`; returns its path."""
-    from auv_sil.config import load_config
-    from autopilot_bridge.paths import make_path
-
     out = plan.out / "experiment.rrd"
     stream = rr.RecordingStream("auv-sil-experiment", recording_id=recording_id_for(plan.out.resolve()))
     stream.save(str(out))
@@ -44,24 +42,15 @@ def record_figures(plan: Plan) -> Path:
                 send_series(stream, f"{entity}/mean", episodes, mean)
                 send_series(stream, f"{entity}/ci95_low", episodes, np.subtract(mean, half))
                 send_series(stream, f"{entity}/ci95_high", episodes, np.add(mean, half))
-        first_seed = {}
-        for job in plan.jobs:
-            if job.task == task and not job.label:
-                first_seed[job.agent] = min(first_seed.get(job.agent, job), job, key=lambda j: j.seed)
-        for number, agent in enumerate(a for a in AGENTS if a in first_seed):
-            run_dir = plan.out / "runs" / first_seed[agent].name
-            if number == 0:  # the path the runs used (their config.yaml)
-                run_config = run_dir / "config.yaml"
-                path = make_path(load_config(run_config if run_config.exists() else config_file(task)).path)
+        for number, (agent, job) in enumerate(first_seed_jobs(plan, task).items()):
+            if number == 0:  # the path the runs used
                 stream.log(f"{task}/trajectories/path",
-                           rr.LineStrips2D([[scene_xy(n, e) for n, e in path.sample(400)]], colors=[(0, 0, 0)]),
-                           static=True)
-            for episode in TRAJECTORY_EPISODES[task]:
-                track = read_csv(run_dir / "trajectories" / f"episode_{episode:04d}.csv")
-                if track:
-                    strip = [scene_xy(float(r["north"]), float(r["east"])) for r in track]
-                    stream.log(f"{task}/trajectories/{agent}/episode_{episode}",
-                               rr.LineStrips2D([strip], labels=[f"{agent.upper()} episode {episode}"]), static=True)
+                           rr.LineStrips2D([[scene_xy(n, e) for n, e in run_path(plan, job).sample(400)]],
+                                           colors=[(0, 0, 0)]), static=True)
+            for episode, track in trajectories(plan, job).items():
+                strip = [scene_xy(float(r["north"]), float(r["east"])) for r in track]
+                stream.log(f"{task}/trajectories/{agent}/episode_{episode}",
+                           rr.LineStrips2D([strip], labels=[f"{agent.upper()} episode {episode}"]), static=True)
     stream.flush()
     stream.disconnect()
     return out
