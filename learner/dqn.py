@@ -99,59 +99,87 @@ def forward_keeping_inputs(params: Params, x: np.ndarray) -> tuple[np.ndarray, l
     return x @ W + b, inputs
 
 
-def backward(params: Params, inputs: list[np.ndarray], grad_q: np.ndarray) -> Params:
-    """d loss / d params, given d loss / d Q-values and forward_keeping_inputs' inputs."""
-    grads: Params = []
+def backward(params: Params, inputs: list[np.ndarray], grad_q: np.ndarray, out: Params) -> None:
+    """d loss / d params into `out` (Params shaped like `params`), given d loss / d Q-values and
+    forward_keeping_inputs' inputs."""
     grad = grad_q
     for layer in range(len(params) - 1, -1, -1):
-        grads.append((inputs[layer].T @ grad, grad.sum(axis=0)))
+        np.matmul(inputs[layer].T, grad, out=out[layer][0])
+        grad.sum(axis=0, out=out[layer][1])
         if layer:  # through the ReLU: its output is the next layer's input
             grad = (grad @ params[layer][0].T) * (inputs[layer] > 0)
-    grads.reverse()
-    return grads
+
+
+def flat_params(params: Params) -> tuple[np.ndarray, Params]:
+    """One float32 vector holding all of `params` (copied), and Params that are views into it:
+    Adam and the gradient clipping then cost a handful of numpy calls instead of a few per array
+    (at these sizes a numpy call's overhead is most of its cost)."""
+    flat = np.concatenate([p.ravel() for layer in params for p in layer]).astype(np.float32)
+    views: Params = []
+    offset = 0
+    for W, b in params:
+        W_view = flat[offset:offset + W.size].reshape(W.shape)
+        offset += W.size
+        views.append((W_view, flat[offset:offset + b.size]))
+        offset += b.size
+    return flat, views
 
 
 class Adam:
     """torch.optim.Adam with its defaults (betas 0.9 / 0.999, eps 1e-8, no weight decay), its
-    arithmetic in the same order, updating Params in place."""
+    arithmetic in the same order, updating a flat parameter vector in place."""
 
     BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
 
-    def __init__(self, params: Params, learning_rate: float):
+    def __init__(self, size: int, learning_rate: float):
         self.learning_rate = learning_rate
         self.step_count = 0
-        self.first_moment = [np.zeros_like(p) for layer in params for p in layer]
-        self.second_moment = [np.zeros_like(p) for layer in params for p in layer]
+        self.first_moment = np.zeros(size, dtype=np.float32)
+        self.second_moment = np.zeros(size, dtype=np.float32)
+        self._scratch = (np.empty(size, dtype=np.float32), np.empty(size, dtype=np.float32))
 
-    def step(self, params: Params, grads: Params) -> None:
+    def step(self, flat: np.ndarray, flat_grad: np.ndarray) -> None:
         self.step_count += 1
         bias_correction1 = 1 - self.BETA1 ** self.step_count
         bias_correction2_sqrt = math.sqrt(1 - self.BETA2 ** self.step_count)
         step_size = self.learning_rate / bias_correction1
-        flat_params = [p for layer in params for p in layer]
-        flat_grads = [g for layer in grads for g in layer]
-        for p, g, m, v in zip(flat_params, flat_grads, self.first_moment, self.second_moment):
-            m *= self.BETA1
-            m += (1 - self.BETA1) * g
-            v *= self.BETA2
-            v += (1 - self.BETA2) * g * g
-            p -= step_size * m / (np.sqrt(v) / bias_correction2_sqrt + self.EPS)
+        m, v, g = self.first_moment, self.second_moment, flat_grad
+        a, b = self._scratch
+        m *= self.BETA1
+        m += np.multiply(g, 1 - self.BETA1, out=a)
+        v *= self.BETA2
+        v += np.multiply(np.multiply(g, 1 - self.BETA2, out=a), g, out=a)
+        denominator = np.add(np.divide(np.sqrt(v, out=a), bias_correction2_sqrt, out=a), self.EPS, out=a)
+        flat -= np.divide(np.multiply(m, step_size, out=b), denominator, out=b)
 
-    def state_dict(self) -> dict[str, Any]:
-        return {"step_count": self.step_count, "first_moment": [m.copy() for m in self.first_moment],
-                "second_moment": [v.copy() for v in self.second_moment]}
+    def state_dict(self, shapes: list[tuple[int, ...]]) -> dict[str, Any]:
+        """The moments per parameter array (checkpoint format 2), in `shapes`."""
+        return {"step_count": self.step_count, "first_moment": split(self.first_moment, shapes),
+                "second_moment": split(self.second_moment, shapes)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.step_count = int(state["step_count"])
-        self.first_moment = [np.array(m, dtype=np.float32) for m in state["first_moment"]]
-        self.second_moment = [np.array(v, dtype=np.float32) for v in state["second_moment"]]
+        for moment, stored in ((self.first_moment, state["first_moment"]), (self.second_moment, state["second_moment"])):
+            moment[:] = np.concatenate([np.asarray(p, dtype=np.float32).ravel() for p in stored])
 
 
-def clip_global_norm(grads: Params, max_norm: float) -> Params:
-    """torch.nn.utils.clip_grad_norm_: scale all gradients by min(1, max_norm / (norm + 1e-6))."""
+def split(flat: np.ndarray, shapes: list[tuple[int, ...]]) -> list[np.ndarray]:
+    """A flat vector as copied arrays of these shapes, in order."""
+    arrays, offset = [], 0
+    for shape in shapes:
+        size = math.prod(shape)
+        arrays.append(flat[offset:offset + size].reshape(shape).copy())
+        offset += size
+    return arrays
+
+
+def clip_global_norm(grads: Params, flat_grad: np.ndarray, max_norm: float) -> None:
+    """torch.nn.utils.clip_grad_norm_, in place: scale all gradients by min(1, max_norm / (norm +
+    1e-6)). `grads` are views into `flat_grad`; the norm adds up per array, as torch does."""
     norm = math.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for layer in grads for g in layer))
-    scale = np.float32(min(1.0, max_norm / (norm + 1e-6)))
-    return [(gW * scale, gb * scale) for gW, gb in grads]
+    scale = min(1.0, max_norm / (norm + 1e-6))
+    if scale < 1.0:
+        flat_grad *= np.float32(scale)
 
 
 class DQNAgent:
@@ -170,14 +198,20 @@ class DQNAgent:
 
         with torch.random.fork_rng(devices=[]):  # seed the init without touching global state
             torch.manual_seed(cfg.seed)
-            self.params = params_of(QNetwork(state_dim, self.n_actions, cfg.hidden_sizes))
+            self._set_params(params_of(QNetwork(state_dim, self.n_actions, cfg.hidden_sizes)))
         self.target_params = copy_params(self.params)
-        self.optimizer = Adam(self.params, cfg.learning_rate)
-        self._batch_rows = np.arange(cfg.batch_size)
+        self.optimizer = Adam(self.flat.size, cfg.learning_rate)
+        self._batch_offsets = np.arange(cfg.batch_size) * self.n_actions  # row starts in a flattened (batch, n_actions)
 
         self.steps = 0  # transitions observed
         self.updates = 0  # gradient steps taken
         self.last_q_mean: float | None = None  # mean Q(s, a) of the last batch, for charts
+
+    def _set_params(self, params: Params) -> None:
+        """Hold the online network in one flat vector (`flat`, with `params` its views) and a
+        gradient buffer of the same layout (`flat_grad`, with `grads` its views)."""
+        self.flat, self.params = flat_params(params)
+        self.flat_grad, self.grads = flat_params(params)
 
     @property
     def q_network(self) -> QNetwork:
@@ -242,31 +276,33 @@ class DQNAgent:
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
         batch = self.replay.sample(cfg.batch_size, self.reward_source)
-        rows = self._batch_rows
 
+        taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array
         next_q_target = forward(self.target_params, batch.next_states)
         if cfg.double_dqn:  # online network picks a', target network values it
-            next_value = next_q_target[rows, forward(self.params, batch.next_states).argmax(axis=1)]
+            picked = self._batch_offsets + forward(self.params, batch.next_states).argmax(axis=1)
+            next_value = next_q_target.ravel()[picked]
         else:
             next_value = next_q_target.max(axis=1)
         td_target = batch.rewards + cfg.gamma * next_value * (1.0 - batch.dones)
 
         q, inputs = forward_keeping_inputs(self.params, batch.states)
-        q_taken = q[rows, batch.actions]
+        q_taken = q.ravel()[taken]
         error = q_taken - td_target
         grad_q = np.zeros_like(q)
         if cfg.loss == "mse":
             loss = float(np.mean(error * error))
-            grad_q[rows, batch.actions] = 2.0 * error / len(rows)
+            grad_q.ravel()[taken] = 2.0 * error / cfg.batch_size
         else:  # Huber with delta 1 (torch's smooth_l1_loss, beta 1)
-            magnitude = np.abs(error)
-            loss = float(np.mean(np.where(magnitude < 1.0, 0.5 * error * error, magnitude - 0.5)))
-            grad_q[rows, batch.actions] = np.clip(error, -1.0, 1.0) / len(rows)
+            clipped = np.clip(error, -1.0, 1.0)
+            # clipped * (error - clipped / 2): e^2 / 2 inside [-1, 1], |e| - 1/2 outside (exactly)
+            loss = float(np.mean(clipped * (error - 0.5 * clipped)))
+            grad_q.ravel()[taken] = clipped / cfg.batch_size
 
-        grads = backward(self.params, inputs, grad_q)
+        backward(self.params, inputs, grad_q, out=self.grads)
         if cfg.max_grad_norm > 0:
-            grads = clip_global_norm(grads, cfg.max_grad_norm)
-        self.optimizer.step(self.params, grads)
+            clip_global_norm(self.grads, self.flat_grad, cfg.max_grad_norm)
+        self.optimizer.step(self.flat, self.flat_grad)
         self.updates += 1
 
         if self.updates % cfg.target_update_steps == 0:
@@ -284,7 +320,7 @@ class DQNAgent:
             "n_actions": self.n_actions,
             "q_network": [p.copy() for layer in self.params for p in layer],
             "target_network": [p.copy() for layer in self.target_params for p in layer],
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": self.optimizer.state_dict([p.shape for layer in self.params for p in layer]),
             "replay": self.replay.state_dict(),
             "rng_state": copy.deepcopy(self.rng.bit_generator.state),
             "steps": self.steps,
@@ -306,7 +342,7 @@ class DQNAgent:
         stored = [tuple(p.shape) for p in state["q_network"]]
         if stored != shapes:
             raise ValueError(f"checkpoint network has layer shapes {stored}, this agent {shapes}")
-        self.params = paired(state["q_network"])
+        self._set_params(paired(state["q_network"]))
         self.target_params = paired(state["target_network"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay.load_state_dict(state["replay"])
