@@ -254,6 +254,9 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--eval-every", type=int, default=5, help="greedy evaluation period (episodes)")
     p.add_argument("--ablation", choices=["feedback", "error", "delay", "current"],
                    help="DQNHE on the line over one trainer/current parameter instead of the paper sweep")
+    p.add_argument("--set", dest="overrides", metavar="K=V", action="append", default=[],
+                   help="config override for every run and the baseline, e.g. agent.human_credit=window "
+                        "(use a new --out: finished runs are kept whatever their overrides)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="runs in parallel")
     p.add_argument("--progress-every", type=float, default=30.0, metavar="S",
                    help="print the sweep's progress (episodes done, rate, ETA) every S seconds")
@@ -269,7 +272,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
 
     from dataclasses import replace
 
-    from learner.experiment import ablation_plan, paper_plan, run_experiment as run
+    from learner.experiment import ablation_plan, paper_plan, run_experiment as run, with_overrides
 
     for name in ("seeds", "episodes_line", "episodes_sinusoid", "eval_every", "workers"):
         if getattr(args, name) < 1:
@@ -289,6 +292,10 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
                           {"line": args.episodes_line, "sinusoid": args.episodes_sinusoid}, args.eval_every)
     if not args.progress_every > 0:
         raise BadInput(f"--progress-every must be > 0 s, got {args.progress_every}")
+    try:
+        plan = with_overrides(plan, args.overrides)
+    except ValueError as err:
+        raise BadInput(str(err)) from None
     return run(plan, args.workers, args.backend, args.address, args.progress_every)
 
 

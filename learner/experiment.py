@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +58,8 @@ class Plan:
     jobs: list[Job]
     eval_every: int
     baseline_episodes: int
-    extra_overrides: tuple[str, ...] = field(default_factory=tuple)
+    overrides: tuple[str, ...] = ()
+    """`--set` overrides of the whole sweep: every job's and the baseline's (in job.overrides too)."""
 
 
 def config_file(task: str) -> Path:
@@ -101,8 +102,24 @@ def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
     return result
 
 
-def run_baseline(task: str, out: Path, episodes: int) -> dict[str, Any]:
-    """LOS+PID through the bridge on the same task and start distribution."""
+def with_overrides(plan: Plan, overrides: list[str] | tuple[str, ...]) -> Plan:
+    """The plan with these config overrides added to every job and the baseline, each checked
+    against the config loader first (a wrong key fails here, not in 30 runs later)."""
+    from dataclasses import replace
+
+    from auv_sil.config import ConfigError, load_config
+
+    jobs = [replace(j, overrides=(*j.overrides, *overrides)) for j in plan.jobs]
+    for task, job_overrides in sorted({(j.task, j.overrides) for j in jobs}):
+        try:
+            load_config(config_file(task), list(job_overrides))
+        except ConfigError as err:
+            raise ValueError(f"--set: {err}") from None
+    return replace(plan, jobs=jobs, overrides=(*plan.overrides, *overrides))
+
+
+def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...] = ()) -> dict[str, Any]:
+    """LOS+PID through the bridge on the same task and start distribution (and overrides)."""
     path = out / "baseline" / f"{task}.json"
     if path.exists():
         return json.loads(path.read_text())
@@ -110,12 +127,13 @@ def run_baseline(task: str, out: Path, episodes: int) -> dict[str, Any]:
     from auv_sil.launcher import free_udp_port
 
     port = free_udp_port()
+    sets = [arg for o in overrides for arg in ("--set", o)]
     sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(config_file(task)),
-                            "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--tlog", ""],
+                            "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--tlog", "", *sets],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         proc = subprocess.run([sys.executable, "-m", "auv_sil", "follow", "--config", str(config_file(task)),
-                               "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes)],
+                               "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes), *sets],
                               capture_output=True, text=True, timeout=3600)
     finally:
         sim.send_signal(2)
@@ -454,7 +472,7 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
     baselines = {}
     if plan.baseline_episodes:
         for task in sorted({j.task for j in plan.jobs}):
-            baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes)
+            baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes, plan.overrides)
     rows = summarize(plan, baselines)
     write_table(rows, plan.out)
     if not any(j.label for j in plan.jobs):
@@ -464,6 +482,6 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
     else:
         figures = [plot_ablation(plan)]
     return {"command": "experiment", "out": str(plan.out), "jobs": len(results),
-            "workers": workers, "backend": backend, "wall_time_s": round(time.monotonic() - started, 1),
+            "workers": workers, "backend": backend, "overrides": list(plan.overrides), "wall_time_s": round(time.monotonic() - started, 1),
             "summary": str(plan.out / "summary.md"), "figures": [str(f) for f in figures],
             "table": rows, "cpu_count": os.cpu_count()}

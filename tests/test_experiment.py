@@ -67,16 +67,27 @@ def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_
     assert episodes_to_converge([(5, 1.0)]) is None
 
 
-def test_quick_ablation_gives_a_table_row_and_a_dot_per_level(tmp_path):
+def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_overrides(tmp_path):
     out = tmp_path / "ablation"
     done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--ablation", "current",
-                           "--out", str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+                           "--set", "agent.human_credit=window", "--out", str(out)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     rows = json.loads((out / "summary.json").read_text())
     assert [(r["agent"], r["variant"]) for r in rows] == [("dqnhe", f"current={v}") for v in ABLATIONS["current"][1]]
-    for level in ABLATIONS["current"][1]:  # the level reached the simulator: the run's config has it
-        assert f"speed: {level}" in (out / "runs" / f"line__dqnhe__seed0__current={level}" / "config.yaml").read_text()
+    for level in ABLATIONS["current"][1]:  # the level and --set reached the run: its config has them
+        config = (out / "runs" / f"line__dqnhe__seed0__current={level}" / "config.yaml").read_text()
+        assert f"speed: {level}" in config and "human_credit: window" in config
     assert (out / "ablation_current.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads(done.stdout.strip().splitlines()[-1])["overrides"] == ["agent.human_credit=window"]
+
+
+def test_experiment_refuses_a_wrong_override_before_any_run_starts(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--set", "agent.human_credit=windo",
+                           "--out", str(tmp_path / "x")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "agent.human_credit: must be one of 'step', 'window', got 'windo'" in done.stderr
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.parametrize("name", sorted(ABLATIONS))
