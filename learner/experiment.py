@@ -188,6 +188,16 @@ def episodes_done(plan: Plan) -> int:
     return done
 
 
+def sweep_steps(plan: Plan) -> dict[str, int]:
+    """Lockstep steps the sweep's runs took: training (metrics.csv) and greedy evaluation (eval.csv)."""
+    steps = {"training": 0, "evaluation": 0}
+    for job in plan.jobs:
+        run_dir = plan.out / "runs" / job.name
+        steps["training"] += sum(int(r["steps"]) for r in read_csv(run_dir / "metrics.csv"))
+        steps["evaluation"] += sum(int(r.get("eval_steps") or 0) for r in read_csv(run_dir / "eval.csv"))
+    return steps
+
+
 def _report_progress(plan: Plan, every_s: float, stop: threading.Event) -> None:
     total = sum(job.episodes for job in plan.jobs)
     started, at_start = time.monotonic(), episodes_done(plan)
@@ -467,7 +477,7 @@ def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: i
 
 def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
                    progress_every_s: float = 30.0) -> dict[str, Any]:
-    started = time.monotonic()
+    started, cpu_at_start = time.monotonic(), os.times()
     results = sweep(plan, workers, backend, address, progress_every_s)
     baselines = {}
     if plan.baseline_episodes:
@@ -481,7 +491,11 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
         figures = plot(plan) + [record_figures(plan)]
     else:
         figures = [plot_ablation(plan)]
+    cpu_now = os.times()  # local runs are waited-for children: their CPU adds up here (Ray's do not)
+    children_cpu_s = (cpu_now.children_user + cpu_now.children_system
+                      - cpu_at_start.children_user - cpu_at_start.children_system)
     return {"command": "experiment", "out": str(plan.out), "jobs": len(results),
+            "steps": sweep_steps(plan), "cpu_s": round(children_cpu_s, 1) if backend == "local" else None,
             "workers": workers, "backend": backend, "overrides": list(plan.overrides), "wall_time_s": round(time.monotonic() - started, 1),
             "summary": str(plan.out / "summary.md"), "figures": [str(f) for f in figures],
             "table": rows, "cpu_count": os.cpu_count()}

@@ -28,6 +28,7 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     assert "/24 episodes (" in done.stderr and "episodes/min, eta" in done.stderr  # 6 jobs x 4
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["jobs"] == 6
+    training_steps = 0
     for task in ("line", "sinusoid"):
         for figure in ("trajectories", "tracking_error", "cumulative_reward"):
             png = out / f"{figure}_{task}.png"
@@ -36,12 +37,17 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
             run = out / "runs" / f"{task}__{agent}__seed0"
             assert (run / "done.json").exists()
             with open(run / "metrics.csv") as f:
-                assert len(list(csv.DictReader(f))) == 4
+                episodes = list(csv.DictReader(f))
+            assert len(episodes) == 4
+            training_steps += sum(int(r["steps"]) for r in episodes)
             with open(run / "eval.csv") as f:
                 evals = list(csv.DictReader(f))
             assert [r["episode"] for r in evals] == ["2", "4"]
             assert all(int(r["eval_steps"]) >= len(r["eval_terminations"].split()) for r in evals)
             assert (run / "trajectories" / "episode_0001.csv").exists()
+    # the sweep's cost: every step of every run, and the CPU of the runs' processes
+    assert summary["steps"]["training"] == training_steps and summary["steps"]["evaluation"] > 0
+    assert summary["cpu_s"] > 0
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
     assert "| line | los-pid (baseline) |" in (out / "summary.md").read_text()
@@ -57,6 +63,7 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     again = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
                            cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
+    assert json.loads(again.stdout.strip().splitlines()[-1])["steps"] == summary["steps"]
     assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.csv")} == stamps
 
 
