@@ -252,8 +252,9 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--episodes-line", type=int, default=50)
     p.add_argument("--episodes-sinusoid", type=int, default=100)
     p.add_argument("--eval-every", type=int, default=5, help="greedy evaluation period (episodes)")
-    p.add_argument("--ablation", choices=["feedback", "error", "delay", "current"],
-                   help="DQNHE on the line over one trainer/current parameter instead of the paper sweep")
+    p.add_argument("--ablation", choices=["feedback", "error", "delay", "current", "all"],
+                   help="DQNHE on the line over one trainer/current parameter instead of the paper sweep "
+                        "(all: the four of them in one sweep, one table, a figure each)")
     p.add_argument("--set", dest="overrides", metavar="K=V", action="append", default=[],
                    help="config override for every run and the baseline, e.g. agent.human_credit=window "
                         "(use a new --out: finished runs are kept whatever their overrides)")

@@ -469,10 +469,17 @@ ABLATIONS: dict[str, tuple[str, list[Any]]] = {
 
 
 def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: int) -> Plan:
-    key, values = ABLATIONS[name]
-    jobs = [Job("line", "dqnhe", seed, episodes, (f"{key}={v}",), f"{name}={v}")
-            for v in values for seed in range(seeds)]
+    """DQNHE on the line at each level of one ablation, or of every one (name "all": one table,
+    a figure per ablation)."""
+    names = sorted(ABLATIONS) if name == "all" else [name]
+    jobs = [Job("line", "dqnhe", seed, episodes, (f"{ABLATIONS[n][0]}={v}",), f"{n}={v}")
+            for n in names for v in ABLATIONS[n][1] for seed in range(seeds)]
     return Plan(out, jobs, eval_every, baseline_episodes=0)
+
+
+def ablation_names(plan: Plan) -> list[str]:
+    """The ablations a labelled plan holds, in order (a label is "<ablation>=<level>")."""
+    return list(dict.fromkeys(j.label.split("=")[0] for j in plan.jobs))
 
 
 def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
@@ -490,7 +497,10 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
 
         figures = plot(plan) + [record_figures(plan)]
     else:
-        figures = [plot_ablation(plan)]
+        from dataclasses import replace
+
+        figures = [plot_ablation(replace(plan, jobs=[j for j in plan.jobs if j.label.split("=")[0] == name]))
+                   for name in ablation_names(plan)]
     cpu_now = os.times()  # local runs are waited-for children: their CPU adds up here (Ray's do not)
     children_cpu_s = (cpu_now.children_user + cpu_now.children_system
                       - cpu_at_start.children_user - cpu_at_start.children_system)

@@ -17,7 +17,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from auv_sil.config import load_config
-from learner.experiment import ABLATIONS, config_file, episodes_to_converge
+from learner.experiment import ABLATIONS, ablation_names, ablation_plan, config_file, episodes_to_converge
 
 
 def test_quick_experiment_produces_every_artefact(tmp_path):
@@ -95,6 +95,14 @@ def test_experiment_refuses_a_wrong_override_before_any_run_starts(tmp_path):
     assert done.returncode == 2
     assert "agent.human_credit: must be one of 'step', 'window', got 'windo'" in done.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_ablation_all_runs_every_level_of_every_ablation_in_one_plan(tmp_path):
+    plan = ablation_plan(tmp_path, "all", seeds=2, episodes=30, eval_every=5)
+    expected = {(f"{name}={v}", f"{key}={v}") for name, (key, values) in ABLATIONS.items() for v in values}
+    assert {(j.label, j.overrides[0]) for j in plan.jobs} == expected
+    assert len(plan.jobs) == 2 * len(expected) and len({j.name for j in plan.jobs}) == len(plan.jobs)
+    assert ablation_names(plan) == sorted(ABLATIONS)
 
 
 @pytest.mark.parametrize("name", sorted(ABLATIONS))
