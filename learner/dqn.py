@@ -115,14 +115,18 @@ def flat_params(params: Params) -> tuple[np.ndarray, Params]:
     Adam and the gradient clipping then cost a handful of numpy calls instead of a few per array
     (at these sizes a numpy call's overhead is most of its cost)."""
     flat = np.concatenate([p.ravel() for layer in params for p in layer]).astype(np.float32)
-    views: Params = []
-    offset = 0
-    for W, b in params:
-        W_view = flat[offset:offset + W.size].reshape(W.shape)
-        offset += W.size
-        views.append((W_view, flat[offset:offset + b.size]))
-        offset += b.size
-    return flat, views
+    views = views_of(flat, [p.shape for layer in params for p in layer])
+    return flat, list(zip(views[0::2], views[1::2]))
+
+
+def views_of(flat: np.ndarray, shapes: list[tuple[int, ...]]) -> list[np.ndarray]:
+    """Consecutive views into a flat vector, one per shape, in order."""
+    arrays, offset = [], 0
+    for shape in shapes:
+        size = math.prod(shape)
+        arrays.append(flat[offset:offset + size].reshape(shape))
+        offset += size
+    return arrays
 
 
 class Adam:
@@ -154,23 +158,14 @@ class Adam:
 
     def state_dict(self, shapes: list[tuple[int, ...]]) -> dict[str, Any]:
         """The moments per parameter array (checkpoint format 2), in `shapes`."""
-        return {"step_count": self.step_count, "first_moment": split(self.first_moment, shapes),
-                "second_moment": split(self.second_moment, shapes)}
+        return {"step_count": self.step_count,
+                "first_moment": [m.copy() for m in views_of(self.first_moment, shapes)],
+                "second_moment": [v.copy() for v in views_of(self.second_moment, shapes)]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.step_count = int(state["step_count"])
         for moment, stored in ((self.first_moment, state["first_moment"]), (self.second_moment, state["second_moment"])):
             moment[:] = np.concatenate([np.asarray(p, dtype=np.float32).ravel() for p in stored])
-
-
-def split(flat: np.ndarray, shapes: list[tuple[int, ...]]) -> list[np.ndarray]:
-    """A flat vector as copied arrays of these shapes, in order."""
-    arrays, offset = [], 0
-    for shape in shapes:
-        size = math.prod(shape)
-        arrays.append(flat[offset:offset + size].reshape(shape).copy())
-        offset += size
-    return arrays
 
 
 def clip_global_norm(grads: Params, flat_grad: np.ndarray, max_norm: float) -> None:

@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -105,8 +105,6 @@ def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
 def with_overrides(plan: Plan, overrides: list[str] | tuple[str, ...]) -> Plan:
     """The plan with these config overrides added to every job and the baseline, each checked
     against the config loader first (a wrong key fails here, not in 30 runs later)."""
-    from dataclasses import replace
-
     from auv_sil.config import ConfigError, load_config
 
     jobs = [replace(j, overrides=(*j.overrides, *overrides)) for j in plan.jobs]
@@ -413,19 +411,19 @@ def plot(plan: Plan) -> list[Path]:
     return figures
 
 
-def plot_ablation(plan: Plan) -> Path:
-    """Episodes to converge and final greedy mean |d| per level of an ablation, one dot a seed
-    (runs that did not converge are drawn at the episode budget with an x)."""
+def plot_ablation(plan: Plan, name: str) -> Path:
+    """Episodes to converge and final greedy mean |d| per level of the plan's ablation `name`,
+    one dot a seed (runs that did not converge are drawn at the episode budget with an x)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = list(dict.fromkeys(j.label for j in plan.jobs))
-    name = labels[0].split("=")[0]
+    ablation_jobs = [j for j in plan.jobs if ablation_of(j) == name]
+    labels = list(dict.fromkeys(j.label for j in ablation_jobs))
     fig, (ax_conv, ax_err) = plt.subplots(1, 2, figsize=(10, 4))
     for x, label in enumerate(labels):
-        jobs = [j for j in plan.jobs if j.label == label]
+        jobs = [j for j in ablation_jobs if j.label == label]
         for k, job in enumerate(jobs):
             at = x + 0.08 * (k - (len(jobs) - 1) / 2)  # seeds side by side, not on top of each other
             evals, _ = job_evaluations(plan, job)
@@ -439,8 +437,8 @@ def plot_ablation(plan: Plan) -> Path:
         ax.set_xticks(range(len(labels)), [label.split("=", 1)[1] for label in labels])
         ax.set_xlabel(ABLATIONS[name][0] if name in ABLATIONS else name)
         ax.set_ylabel(ylabel)
-    fig.suptitle(f"ablation: {name} ({plan.jobs[0].task}, {plan.jobs[0].agent.upper()}, "
-                 f"{len(plan.jobs) // len(labels)} seeds)")
+    fig.suptitle(f"ablation: {name} ({ablation_jobs[0].task}, {ablation_jobs[0].agent.upper()}, "
+                 f"{len(ablation_jobs) // len(labels)} seeds)")
     return _save(fig, plan.out / f"ablation_{name.replace('.', '_')}.png")
 
 
@@ -477,9 +475,14 @@ def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: i
     return Plan(out, jobs, eval_every, baseline_episodes=0)
 
 
+def ablation_of(job: Job) -> str:
+    """The ablation a labelled job belongs to (its label is "<ablation>=<level>")."""
+    return job.label.split("=")[0]
+
+
 def ablation_names(plan: Plan) -> list[str]:
-    """The ablations a labelled plan holds, in order (a label is "<ablation>=<level>")."""
-    return list(dict.fromkeys(j.label.split("=")[0] for j in plan.jobs))
+    """The ablations a labelled plan holds, in order."""
+    return list(dict.fromkeys(ablation_of(j) for j in plan.jobs))
 
 
 def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
@@ -497,10 +500,7 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
 
         figures = plot(plan) + [record_figures(plan)]
     else:
-        from dataclasses import replace
-
-        figures = [plot_ablation(replace(plan, jobs=[j for j in plan.jobs if j.label.split("=")[0] == name]))
-                   for name in ablation_names(plan)]
+        figures = [plot_ablation(plan, name) for name in ablation_names(plan)]
     cpu_now = os.times()  # local runs are waited-for children: their CPU adds up here (Ray's do not)
     children_cpu_s = (cpu_now.children_user + cpu_now.children_system
                       - cpu_at_start.children_user - cpu_at_start.children_system)
