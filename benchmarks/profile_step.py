@@ -22,7 +22,6 @@ import collections
 import datetime
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -35,7 +34,7 @@ sys.path.insert(0, str(REPO))
 RESULTS = REPO / "benchmarks" / "results" / "step_profile.json"
 
 from auv_sil.config import load_config  # noqa: E402
-from auv_sil.launcher import free_udp_port  # noqa: E402
+from auv_sil.launcher import Stack, free_udp_port  # noqa: E402
 from autopilot_bridge.bridge import Bridge  # noqa: E402
 from autopilot_bridge.intake import TelemetryIntake  # noqa: E402
 from autopilot_bridge.link import VehicleLink  # noqa: E402
@@ -102,21 +101,16 @@ def main() -> None:
     config = load_config(config_path, overrides)
     vehicle_port, station_port = free_udp_port(), free_udp_port()
     meter = Meter()
-    children: dict[str, subprocess.Popen] = {}
     with tempfile.TemporaryDirectory(prefix="profile-step-") as tmp:
-        logs = {name: open(Path(tmp) / f"{name}.log", "w") for name in ("sim", "station")}
+        stack = Stack(Path(tmp))  # the launcher's: logs in tmp/logs, stopped by PID
         try:
-            children["sim"] = subprocess.Popen(
-                [sys.executable, "-m", "auv_sil", "sim", *common, "--lockstep",
-                 "--out", f"udpout:127.0.0.1:{vehicle_port}", "--tlog", str(Path(tmp) / "sim.tlog")],
-                cwd=tmp, stdout=logs["sim"], stderr=subprocess.STDOUT)
+            children = {"sim": stack.start("sim", ["sim", *common, "--lockstep", "--out", f"udpout:127.0.0.1:{vehicle_port}",
+                                                    "--tlog", str(Path(tmp) / "sim.tlog")]).proc}
             learner = Learner(config, Path(tmp) / "run", f"udpin:127.0.0.1:{vehicle_port}",
                               f"udpin:127.0.0.1:{station_port}" if trainer != "none" else None)
             if trainer != "none":
-                children["station"] = subprocess.Popen(
-                    [sys.executable, "-m", "auv_sil", "station", *common, "--trainer", trainer,
-                     "--learner", f"udpout:127.0.0.1:{station_port}"],
-                    cwd=tmp, stdout=logs["station"], stderr=subprocess.STDOUT)
+                children["station"] = stack.start("station", ["station", *common, "--trainer", trainer,
+                                                              "--learner", f"udpout:127.0.0.1:{station_port}"]).proc
             # the children's CPU from the learner's first step on (their start-up left out)
             at_first_step: dict[str, float] = {}
             original_run_episode = Learner.run_episode
@@ -134,15 +128,7 @@ def main() -> None:
             wall = time.perf_counter() - wall0
             children_cpu = {n: proc_cpu_s(p.pid) - at_first_step[n] for n, p in children.items()}
         finally:
-            for proc in children.values():
-                proc.send_signal(2)
-            for proc in children.values():
-                try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-            for f in logs.values():
-                f.close()
+            stack.stop()
     steps = summary["steps"]
     rows = [{"part": label, "us_per_step": round(meter.ns[label] / 1e3 / steps, 1), "calls": meter.calls[label]}
             for label, _, _ in PARTS]
