@@ -42,6 +42,9 @@ def _sim_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="seed of sensor noise and current (sim.seed)")
     p.add_argument("--tlog", metavar="FILE", help="telemetry log path (sim.tlog; '' disables)")
     p.add_argument("--max-steps", type=int, metavar="N", help="stop after N steps")
+    p.add_argument("--ardupilot-json", metavar="ADDR:PORT",
+                   help="be the physics of ArduPilot SITL (`--model JSON`, default port 9002): serve its "
+                        "JSON protocol here instead of MAVLink (firmware in the loop)")
     p.set_defaults(run=run_sim)
 
 
@@ -62,6 +65,8 @@ def run_sim(args: argparse.Namespace) -> dict[str, Any]:
     from vehicle_sim.endpoint import VehicleEndpoint
 
     config = load_config(args.config, args.overrides + _sim_overrides(args))
+    if args.ardupilot_json is not None:
+        return _run_ardupilot_json(args, config)
     try:
         endpoint = VehicleEndpoint(config, outputs=args.out)
     except ConnectionError as err:
@@ -70,6 +75,28 @@ def run_sim(args: argparse.Namespace) -> dict[str, Any]:
     logging.getLogger("vehicle_sim").info(
         "serving %s (%s)", ", ".join(args.out or config.sim.outputs), config.sim.clock)
     return endpoint.run(max_steps=args.max_steps)
+
+
+def _run_ardupilot_json(args: argparse.Namespace, config: Any) -> dict[str, Any]:
+    """`sim --ardupilot-json`: the firmware is the clock and the vehicle on the MAVLink link."""
+    from auv_sil.netem import NetemError, parse_address
+    from vehicle_sim.ardupilot_json import JsonPhysicsServer
+    from vehicle_sim.endpoint import open_sim_recorder
+
+    clashing = [flag for flag, value in (("--out", args.out), ("--lockstep", args.lockstep),
+                                         ("--speed", args.speed)) if value]
+    if clashing:
+        raise BadInput(f"--ardupilot-json: the firmware is the clock and the MAVLink endpoint; drop {', '.join(clashing)}")
+    try:
+        address = parse_address(args.ardupilot_json, "--ardupilot-json")
+        server = JsonPhysicsServer(config, address)
+    except NetemError as err:
+        raise BadInput(str(err)) from None
+    except OSError as err:  # unknown host, address in use, not ours to bind
+        raise BadInput(f"--ardupilot-json {args.ardupilot_json}: cannot listen there: {err.strerror or err}") from None
+    server.recorder = open_sim_recorder(config)
+    _stop_on_signals(server.stop)
+    return server.run(max_steps=args.max_steps)
 
 
 def _follow_parser(sub: Any) -> None:

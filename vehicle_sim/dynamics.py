@@ -23,7 +23,11 @@ Three models, chosen by `VehicleConfig.model`:
 
 The propeller gives a constant thrust equal to the hull's drag at cruise speed through the water,
 so a straight run settles at `cruise_speed` and the vehicle slows in turns (rudder drag,
-centripetal terms). The ocean current enters through the velocity relative to the water, (u_r,
+centripetal terms). When a shaft speed is commanded (`advance(..., shaft_command_rpm=...)`: the
+firmware's throttle servo), the shaft follows it with a first-order lag and the thrust goes as
+n|n| (Prestero's X_prop), scaled so that `propeller_cruise_rpm` gives that cruise thrust: the
+thrust ratio k = (n/n_cruise)|n/n_cruise| multiplies it (k = 1 is the constant propeller, exactly);
+the nomoto model's speed through the water goes as n. The ocean current enters through the velocity relative to the water, (u_r,
 v_r) = (u, v) - (u_c, v_c), as in Fossen: for a current that is constant in NED the body-frame
 current turns with the vehicle, d(u_c)/dt = r v_c, d(v_c)/dt = -r u_c. The state holds the
 velocity over ground.
@@ -50,8 +54,8 @@ _TWO_PI = 2.0 * math.pi
 RHO_WATER = 1026.0
 """Sea-water density, kg/m^3 (Fossen's remus100)."""
 
-Derivative = Callable[[float, float, float, float, float, float, float], tuple]
-"""(psi, u, v, r, delta, current_north, current_east) -> (dN, dE, dpsi, du, dv, dr)."""
+Derivative = Callable[[float, float, float, float, float, float, float, float], tuple]
+"""(psi, u, v, r, delta, current_north, current_east, thrust_ratio) -> (dN, dE, dpsi, du, dv, dr)."""
 
 
 def wrap_angle(a: float) -> float:
@@ -136,7 +140,7 @@ def _fossen_model(cruise_speed: float) -> Derivative:
         q_hi = 0.5 * vv * (a2 - x02) + vr2 * (a3 - x03) / 3.0 + 0.25 * rr * (a4 - x02 * x02)
         return -cross * s * (p_lo - p_hi), -cross * s * (q_lo - q_hi)
 
-    def derivative(psi, u, v, r, delta, cn, ce):
+    def derivative(psi, u, v, r, delta, cn, ce, k):
         c, s = math.cos(psi), math.sin(psi)
         uc = cn * c + ce * s
         vc = ce * c - cn * s
@@ -147,7 +151,7 @@ def _fossen_model(cruise_speed: float) -> Derivative:
         lift = rudder * ur2
         y_rudder = -lift * delta
         y_cross, n_cross = crossflow(vr, r)
-        x_force = thrust - drag * speed_r * ur - lift * delta * delta + m * vr * r - d11 * fade * ur
+        x_force = thrust * k - drag * speed_r * ur - lift * delta * delta + m * vr * r - d11 * fade * ur
         y_force = y_rudder + y_cross - m * ur * r - d22 * fade * vr
         n_moment = x_rudder * y_rudder + n_cross - d66 * r
         return (
@@ -182,14 +186,14 @@ def _prestero_model(cruise_speed: float) -> Derivative:
     i22, i26, i62, i66 = m66 / det, -m26 / det, -m62 / det, m22 / det
     thrust = -x_uu * cruise_speed**2
 
-    def derivative(psi, u, v, r, delta, cn, ce):
+    def derivative(psi, u, v, r, delta, cn, ce, k):
         c, s = math.cos(psi), math.sin(psi)
         uc = cn * c + ce * s
         vc = ce * c - cn * s
         ur, vr = u - uc, v - vc
         uu_delta = ur * ur * delta
         vabs, rabs = abs(vr), abs(r)
-        x_force = thrust + x_uu * ur * abs(ur) + (x_vr + m) * vr * r + x_rr * r * r
+        x_force = thrust * k + x_uu * ur * abs(ur) + (x_vr + m) * vr * r + x_rr * r * r
         y_force = (y_vv * vr * vabs + y_rr * r * rabs + y_uv * ur * vr + (y_ur - m) * ur * r
                    + y_delta * uu_delta)
         n_moment = n_vv * vr * vabs + n_rr * r * rabs + n_uv * ur * vr + n_ur * ur * r + n_delta * uu_delta
@@ -214,17 +218,28 @@ def _nomoto_model(cruise_speed: float, gain: float, time_constant: float) -> Der
     """r_dot = (K delta - r) / T; surge = cruise speed through the water, no sway."""
     inv_t = 1.0 / time_constant
 
-    def derivative(psi, u, v, r, delta, cn, ce):
+    def derivative(psi, u, v, r, delta, cn, ce, k):
         c, s = math.cos(psi), math.sin(psi)
-        # The velocity over ground is the water-relative (cruise, 0) plus the current; u and v
+        # The velocity over ground is the water-relative (speed, 0) plus the current; u and v
         # are outputs here, set after each step, so their derivative is unused (zero).
-        return (cruise_speed * c + cn, cruise_speed * s + ce, r, 0.0, 0.0, (gain * delta - r) * inv_t)
+        speed = cruise_speed * _shaft_ratio(k)
+        return (speed * c + cn, speed * s + ce, r, 0.0, 0.0, (gain * delta - r) * inv_t)
 
     return derivative
 
 
+def _shaft_ratio(thrust_ratio: float) -> float:
+    """n / n_cruise from k = (n/n_cruise)|n/n_cruise| (exactly 1.0 for k = 1.0)."""
+    return math.copysign(math.sqrt(abs(thrust_ratio)), thrust_ratio)
+
+
+def _lag_factor(step_s: float, time_constant_s: float) -> float:
+    """Fraction of the gap a first-order lag closes in one step (exact; 1 with no lag)."""
+    return 1.0 - math.exp(-step_s / time_constant_s) if time_constant_s > 0 else 1.0
+
+
 # --------------------------------------------------------------------------------------------
-# The vehicle: model + rudder servo + integrator
+# The vehicle: model + rudder servo + propeller shaft + integrator
 # --------------------------------------------------------------------------------------------
 
 
@@ -237,8 +252,7 @@ class Vehicle:
         self._step = cfg.integration_step_s
         self._limit = math.radians(cfg.rudder_limit_deg)
         self._max_slew = math.radians(cfg.rudder_rate_limit_deg_s) * self._step
-        tc = cfg.rudder_time_constant_s
-        self._lag = 1.0 - math.exp(-self._step / tc) if tc > 0 else 1.0  # exact 1st order per step
+        self._lag = _lag_factor(self._step, cfg.rudder_time_constant_s)
         if cfg.model == "fossen":
             self._derivative = _fossen_model(cfg.cruise_speed)
         elif cfg.model == "prestero":
@@ -250,6 +264,8 @@ class Vehicle:
         self.non_finite_commands = 0
         """How many `advance` calls got a NaN/inf rudder command (treated as neutral)."""
         self.state = VehicleState(0.0, 0.0, 0.0, cfg.cruise_speed, 0.0, 0.0, 0.0)
+        self.shaft_rpm = cfg.propeller_cruise_rpm
+        """Propeller shaft speed, rpm (moves only when `advance` is given a shaft command)."""
 
     @property
     def rudder_limit_rad(self) -> float:
@@ -273,13 +289,29 @@ class Vehicle:
         if not all(math.isfinite(x) for x in values):
             raise ValueError(f"reset needs finite values, got {values}")
         self.state = VehicleState(float(north), float(east), wrap_angle(heading), float(speed), 0.0, 0.0, 0.0)
+        self.shaft_rpm = self.cfg.propeller_cruise_rpm * float(speed) / self.cfg.cruise_speed
 
-    def advance(self, duration_s: float, rudder_command_rad: float, current_ned: tuple[float, float]) -> None:
-        """Integrate round(duration_s / integration_step_s) internal steps.
+    def _substeps(self, duration_s: float) -> tuple[int, float, float, float]:
+        """(count, step, rudder lag, rudder slew per step) to integrate `duration_s`: whole
+        integration steps when it is a multiple of one (the control periods: unchanged numbers),
+        else the fewest equal steps no longer than one (e.g. a firmware frame of 1/1200 s)."""
+        steps = round(duration_s / self._step)
+        if abs(steps * self._step - duration_s) <= 1e-9:
+            return steps, self._step, self._lag, self._max_slew
+        steps = math.ceil(duration_s / self._step - 1e-9)
+        h = duration_s / steps
+        return (steps, h, _lag_factor(h, self.cfg.rudder_time_constant_s),
+                math.radians(self.cfg.rudder_rate_limit_deg_s) * h)
+
+    def advance(self, duration_s: float, rudder_command_rad: float, current_ned: tuple[float, float],
+                shaft_command_rpm: float | None = None) -> None:
+        """Integrate `duration_s` in internal steps of about integration_step_s (see `_substeps`).
 
         The command is clamped to +-rudder_limit_rad (NaN/inf -> 0, counted); the servo then
         follows it with its lag and slew-rate limit. `current_ned` is the water velocity (north,
-        east) in m/s, held constant over the call.
+        east) in m/s, held constant over the call. `shaft_command_rpm` (clamped to
+        +-propeller_max_rpm; NaN/inf -> 0, counted) drives the propeller shaft through its lag;
+        None keeps the constant cruise thrust.
         """
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f"duration_s must be finite and >= 0, got {duration_s}")
@@ -293,9 +325,17 @@ class Vehicle:
         limit = self._limit
         command = -limit if command < -limit else (limit if command > limit else command)
 
-        steps = round(duration_s / self._step)
-        h, half, sixth = self._step, 0.5 * self._step, self._step / 6.0
-        lag, max_slew = self._lag, self._max_slew
+        steps, h, lag, max_slew = self._substeps(duration_s)
+        half, sixth = 0.5 * h, h / 6.0
+        shaft, k, shaft_lag, n_cruise = self.shaft_rpm, 1.0, 0.0, self.cfg.propeller_cruise_rpm
+        if shaft_command_rpm is not None:
+            shaft_command = float(shaft_command_rpm)
+            if not math.isfinite(shaft_command):
+                self.non_finite_commands += 1
+                shaft_command = 0.0
+            n_max = self.cfg.propeller_max_rpm
+            shaft_command = max(-n_max, min(n_max, shaft_command))
+            shaft_lag = _lag_factor(h, self.cfg.propeller_time_constant_s)
         f = self._derivative
         st = self.state
         x, y, psi, u, v, r, delta = st.north, st.east, st.heading, st.surge, st.sway, st.yaw_rate, st.rudder_angle
@@ -303,10 +343,13 @@ class Vehicle:
         for _ in range(steps):
             slew = (command - delta) * lag
             delta += -max_slew if slew < -max_slew else (max_slew if slew > max_slew else slew)
-            k1 = f(psi, u, v, r, delta, cn, ce)
-            k2 = f(psi + half * k1[2], u + half * k1[3], v + half * k1[4], r + half * k1[5], delta, cn, ce)
-            k3 = f(psi + half * k2[2], u + half * k2[3], v + half * k2[4], r + half * k2[5], delta, cn, ce)
-            k4 = f(psi + h * k3[2], u + h * k3[3], v + h * k3[4], r + h * k3[5], delta, cn, ce)
+            if shaft_lag:
+                shaft += (shaft_command - shaft) * shaft_lag
+                k = shaft * abs(shaft) / (n_cruise * n_cruise)
+            k1 = f(psi, u, v, r, delta, cn, ce, k)
+            k2 = f(psi + half * k1[2], u + half * k1[3], v + half * k1[4], r + half * k1[5], delta, cn, ce, k)
+            k3 = f(psi + half * k2[2], u + half * k2[3], v + half * k2[4], r + half * k2[5], delta, cn, ce, k)
+            k4 = f(psi + h * k3[2], u + h * k3[3], v + h * k3[4], r + h * k3[5], delta, cn, ce, k)
             x += sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
             y += sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
             psi += sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
@@ -316,6 +359,7 @@ class Vehicle:
         if nomoto and steps:
             # Over-ground body velocity = cruise through the water + the current in body axes.
             c, s = math.cos(psi), math.sin(psi)
-            u = self.cfg.cruise_speed + cn * c + ce * s
+            u = self.cfg.cruise_speed * _shaft_ratio(k) + cn * c + ce * s
             v = ce * c - cn * s
+        self.shaft_rpm = shaft
         self.state = VehicleState(x, y, wrap_angle(psi), u, v, r, delta)

@@ -40,6 +40,18 @@ REFUSED_COUNTERS = ("foreign_sender", "out_of_range", "non_finite", "denied_comm
                     "unsupported_command", "step_out_of_order", "wrong_target", "signing_refused")
 
 
+def open_sim_recorder(config: Config):
+    """The sim's part of the run's rerun recording (beside the tlog), when a recording id is set."""
+    if not config.recording.recording_id:
+        return None
+    from pathlib import Path
+
+    from auv_sil.recording import Recorder, part_path
+
+    directory = Path(config.sim.tlog).parent if config.sim.tlog else Path(".")
+    return Recorder.open(config.recording, None, "sim", save_path=part_path(directory, "sim"))
+
+
 class VehicleEndpoint:
     """The simulator process: world + MAVLink links + clock. Call `run()`."""
 
@@ -66,7 +78,7 @@ class VehicleEndpoint:
             for link_id, link in enumerate(self.links):
                 signing.sign(link.mav, key, link_id, sign_outgoing=False)
         self.tlog = TlogWriter(sim.tlog or None)
-        self.recorder = self._open_recorder(config)
+        self.recorder = open_sim_recorder(config)
         self.counters: collections.Counter[str] = collections.Counter()
         self.armed = False
         self.failsafe = False
@@ -106,17 +118,6 @@ class VehicleEndpoint:
             if data:
                 for link in self.links:
                     link.write(data)
-
-    def _open_recorder(self, config: Config):
-        """The sim's part of the run's rerun recording (events), when a recording id is set."""
-        if not config.recording.recording_id:
-            return None
-        from pathlib import Path
-
-        from auv_sil.recording import Recorder, part_path
-
-        directory = Path(self.sim.tlog).parent if self.sim.tlog else Path(".")
-        return Recorder.open(config.recording, None, "sim", save_path=part_path(directory, "sim"))
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         log.info("STATUSTEXT: %s", text)

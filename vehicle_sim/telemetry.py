@@ -26,10 +26,15 @@ def rudder_pwm(angle_rad: float, limit_rad: float, sim: SimConfig) -> int:
 
 def pwm_to_normalised(pwm: int, sim: SimConfig) -> float:
     """Normalised rudder command (-1..1) of a steering PWM, clamped to the PWM range."""
-    pwm = max(sim.pwm_min, min(sim.pwm_max, pwm))
-    if pwm >= sim.pwm_trim:
-        return (pwm - sim.pwm_trim) / (sim.pwm_max - sim.pwm_trim)
-    return (pwm - sim.pwm_trim) / (sim.pwm_trim - sim.pwm_min)
+    return pwm_fraction(pwm, sim.pwm_min, sim.pwm_trim, sim.pwm_max)
+
+
+def pwm_fraction(pwm: int, pwm_min: int, pwm_trim: int, pwm_max: int) -> float:
+    """-1..1 from a PWM: linear on each side of trim (trim -> 0, max -> +1), clamped to the range."""
+    pwm = max(pwm_min, min(pwm_max, pwm))
+    if pwm >= pwm_trim:
+        return (pwm - pwm_trim) / (pwm_max - pwm_trim)
+    return (pwm - pwm_trim) / (pwm_trim - pwm_min)
 
 
 def _cdeg(angle_rad: float) -> int:

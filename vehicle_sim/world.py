@@ -83,5 +83,13 @@ class World:
         self.last = StepResult(self.step_count, self.time_s, self._measure())
         return self.last
 
+    def advance_for(self, duration_s: float, time_s: float, rudder_rad: float, shaft_rpm: float) -> Measurement:
+        """Firmware in the loop: advance the vehicle and the current by `duration_s` (one firmware
+        frame; the control-step clock stays where it is), with the rudder angle and the shaft speed
+        commanded directly, and read the sensors at `time_s` (the firmware's clock)."""
+        self.vehicle.advance(duration_s, rudder_rad, self.current.velocity_ned, shaft_rpm)
+        self.current.advance(duration_s)
+        return self.sensors.measure(time_s, self.vehicle.state, self.vehicle.velocity_ned)
+
     def _measure(self) -> Measurement:
         return self.sensors.measure(self.time_s, self.vehicle.state, self.vehicle.velocity_ned)

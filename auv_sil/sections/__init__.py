@@ -8,6 +8,7 @@ from auv_sil.sections.agent import AgentConfig
 from auv_sil.sections.current import CurrentConfig
 from auv_sil.sections.episode import EpisodeConfig
 from auv_sil.sections.estimator import EstimatorConfig
+from auv_sil.sections.firmware_json import FirmwareJsonConfig
 from auv_sil.sections.guidance import GuidanceConfig
 from auv_sil.sections.link import LinkConfig
 from auv_sil.sections.path import PathConfig
@@ -24,6 +25,7 @@ SECTIONS: dict[str, type] = {
     "sensors": SensorsConfig,
     "current": CurrentConfig,
     "sim": SimConfig,
+    "firmware_json": FirmwareJsonConfig,
     "link": LinkConfig,
     "estimator": EstimatorConfig,
     "path": PathConfig,
