@@ -283,3 +283,34 @@ def test_cli_refuses_a_bad_address_in_one_line(argv, words, tmp_path):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
+
+
+# ------------------------------------------------------------------ the dynamics it needs
+
+
+def make_vehicle():
+    from vehicle_sim.dynamics import Vehicle
+
+    vehicle = Vehicle(load_config(None, []).vehicle)
+    vehicle.reset(0.0, 0.0, 0.0, 1.5)
+    return vehicle
+
+
+def test_a_shaft_held_at_cruise_rpm_is_exactly_the_constant_propeller():
+    driven, constant = make_vehicle(), make_vehicle()
+    for _ in range(200):
+        driven.advance(0.1, 0.1, (0.1, 0.2), shaft_command_rpm=1500.0)
+        constant.advance(0.1, 0.1, (0.1, 0.2))
+    assert driven.state == constant.state
+
+
+def test_firmware_frames_integrate_their_exact_duration():
+    frames, steps = make_vehicle(), make_vehicle()
+    for _ in range(1200):
+        frames.advance(1 / 1200, 0.2, (0.0, 0.0), exact=True)
+    steps.advance(1.0, 0.2, (0.0, 0.0))
+    assert frames.state.north == pytest.approx(steps.state.north, abs=1e-3)
+    assert frames.state.heading == pytest.approx(steps.state.heading, abs=1e-3)
+    lone = make_vehicle()
+    lone.advance(1 / 1200, 0.2, (0.0, 0.0))  # the control-step clock: under half a step is no step
+    assert lone.state.north == 0.0

@@ -291,12 +291,12 @@ class Vehicle:
         self.state = VehicleState(float(north), float(east), wrap_angle(heading), float(speed), 0.0, 0.0, 0.0)
         self.shaft_rpm = self.cfg.propeller_cruise_rpm * float(speed) / self.cfg.cruise_speed
 
-    def _substeps(self, duration_s: float) -> tuple[int, float, float, float]:
-        """(count, step, rudder lag, rudder slew per step) to integrate `duration_s`: whole
-        integration steps when it is a multiple of one (the control periods: unchanged numbers),
-        else the fewest equal steps no longer than one (e.g. a firmware frame of 1/1200 s)."""
+    def _substeps(self, duration_s: float, exact: bool) -> tuple[int, float, float, float]:
+        """(count, step, rudder lag, rudder slew per step) to integrate `duration_s`: the nearest
+        whole number of integration steps (the control-step clock), or with `exact` (and not a
+        multiple of one) the fewest equal steps no longer than one (a firmware frame, 1/1200 s)."""
         steps = round(duration_s / self._step)
-        if abs(steps * self._step - duration_s) <= 1e-9:
+        if not exact or abs(steps * self._step - duration_s) <= 1e-9:
             return steps, self._step, self._lag, self._max_slew
         steps = math.ceil(duration_s / self._step - 1e-9)
         h = duration_s / steps
@@ -304,8 +304,9 @@ class Vehicle:
                 math.radians(self.cfg.rudder_rate_limit_deg_s) * h)
 
     def advance(self, duration_s: float, rudder_command_rad: float, current_ned: tuple[float, float],
-                shaft_command_rpm: float | None = None) -> None:
-        """Integrate `duration_s` in internal steps of about integration_step_s (see `_substeps`).
+                shaft_command_rpm: float | None = None, exact: bool = False) -> None:
+        """Integrate round(duration_s / integration_step_s) internal steps, or with `exact` all of
+        `duration_s` in equal steps no longer than integration_step_s (see `_substeps`).
 
         The command is clamped to +-rudder_limit_rad (NaN/inf -> 0, counted); the servo then
         follows it with its lag and slew-rate limit. `current_ned` is the water velocity (north,
@@ -325,7 +326,7 @@ class Vehicle:
         limit = self._limit
         command = -limit if command < -limit else (limit if command > limit else command)
 
-        steps, h, lag, max_slew = self._substeps(duration_s)
+        steps, h, lag, max_slew = self._substeps(duration_s, exact)
         half, sixth = 0.5 * h, h / 6.0
         shaft, k, shaft_lag, n_cruise = self.shaft_rpm, 1.0, 0.0, self.cfg.propeller_cruise_rpm
         if shaft_command_rpm is not None:

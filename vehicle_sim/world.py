@@ -87,7 +87,7 @@ class World:
         """Firmware in the loop: advance the vehicle and the current by `duration_s` (one firmware
         frame; the control-step clock stays where it is), with the rudder angle and the shaft speed
         commanded directly, and read the sensors at `time_s` (the firmware's clock)."""
-        self.vehicle.advance(duration_s, rudder_rad, self.current.velocity_ned, shaft_rpm)
+        self.vehicle.advance(duration_s, rudder_rad, self.current.velocity_ned, shaft_rpm, exact=True)
         self.current.advance(duration_s)
         return self.sensors.measure(time_s, self.vehicle.state, self.vehicle.velocity_ned)
 

@@ -1,0 +1,55 @@
+"""Firmware in the loop with the real thing: ArduRover SITL flying the simulated REMUS.
+
+Needs an ArduPilot tree with a SITL build (build/sitl/bin/ardurover) named by AUV_SIL_ARDUPILOT
+(built outside this repository, see README "Firmware in the loop"); skipped without it. Everything
+runs inside a private network namespace (`unshare -n`), bounded by timeouts: the firmware serves
+MAVLink on every interface.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+
+TREE = Path(os.environ.get("AUV_SIL_ARDUPILOT", ""))
+FIRMWARE = TREE / "build/sitl/bin/ardurover"
+
+
+def _skip_reason() -> str | None:
+    if not os.environ.get("AUV_SIL_ARDUPILOT"):
+        return "AUV_SIL_ARDUPILOT is not set (an ArduPilot tree with build/sitl/bin/ardurover)"
+    if not FIRMWARE.exists():
+        return f"{FIRMWARE} does not exist (build ArduPilot SITL rover there)"
+    if shutil.which("unshare") is None or subprocess.run(["unshare", "-n", "true"]).returncode != 0:
+        return "cannot make a private network namespace (unshare -n)"
+    return None
+
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")]
+
+
+def test_real_ardurover_boots_on_our_physics_and_drives_the_remus_where_it_is_told(tmp_path):
+    result = subprocess.run(
+        ["timeout", "420", "unshare", "-n", sys.executable, str(REPO / "tests/firmware_probe.py"),
+         "--ardupilot", str(TREE), "--workdir", str(tmp_path), "--drive-s", "20",
+         "--steering", "1700", "--throttle", "1900"],
+        cwd=REPO, capture_output=True, text=True, timeout=450)
+    lines = [ln for ln in result.stdout.splitlines() if ln.startswith("{")]
+    assert result.returncode == 0 and lines, result.stdout[-2000:] + result.stderr[-2000:]
+    probe = json.loads(lines[-1])
+    assert probe["json_received"], "the firmware never parsed our state line"
+    assert any("is using GPS" in t for t in probe["statustexts"]), probe["statustexts"]
+    assert probe["armed"], probe["statustexts"]
+    assert probe["moved_m"] > 10.0, probe  # by the firmware's own position estimate
+    assert probe["yaw_change_deg"] > 10.0, probe  # RC1 above trim: a starboard turn
+    sim = probe["sim"]
+    assert sim["steps"] == sim["frames"] - sim["repeats"] and sim["resets"] == 0
+    assert sum(sim["bad_frames"].values()) == 0
