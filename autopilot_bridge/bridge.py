@@ -8,6 +8,7 @@ the simulator exactly one control period; in real time it waits one control peri
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 import time
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auv_sil.config import ConfigError
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import mavlink
 from auv_sil.tlog import TlogWriter
@@ -23,10 +25,14 @@ from autopilot_bridge.features import state_and_reward
 from autopilot_bridge.geometry import wrap_angle
 from autopilot_bridge.guidance import LosGuidance, select_course
 from autopilot_bridge.intake import TelemetryIntake, Truth
-from autopilot_bridge.link import LinkError, VehicleLink
+from autopilot_bridge.autopilot import Readiness, suggested_profile, take_control
+from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
 from autopilot_bridge.paths import Path, make_path
-from autopilot_bridge.profiles import make_profile
+from autopilot_bridge.profiles import PROFILES, make_profile
 from autopilot_bridge.safety import SafetyGuard
+
+
+log = logging.getLogger("autopilot_bridge.bridge")
 
 
 @dataclass
@@ -61,7 +67,8 @@ class Bridge:
     def __init__(self, config, master: str | None = None, tlog_path: str | None = None,
                  path: Path | None = None):
         self.config = config
-        self.link = VehicleLink(config.link, master, TlogWriter(tlog_path))
+        self.link = VehicleLink(config.link, master, TlogWriter(tlog_path),
+                                dialect=PROFILES[config.profile.name].dialect)
         self.ekf = NavigationEKF(config.estimator)
         self.origin = GeodeticOrigin(config.link.origin_lat_deg, config.link.origin_lon_deg,
                                      config.link.origin_alt_m)
@@ -73,6 +80,11 @@ class Bridge:
         self.safety = SafetyGuard(config.safety)
         self.profile = make_profile(config.profile, self.link)
         self.lockstep = False
+        self.real_vehicle = config.episode.reset == "los"  # no SIM_RESET: episodes drive back
+        self.readiness = Readiness()
+        self.vehicle_setup: dict | None = None  # what take_control found (ArduPilot vehicles)
+        self._armed_by_us = False
+        self._slow_since: float | None = None  # vehicle time since when it is too slow under thrust
         self.rudder_rad = 0.0
         self._last_command_time: float | None = None  # vehicle time of the last rudder command
         # Reset ids must differ from a previous session's, or the simulator takes a reset as a repeat.
@@ -83,12 +95,23 @@ class Bridge:
         if msg.get_type() == "GPS_GLOBAL_ORIGIN":
             self.origin = GeodeticOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000)
             self.intake.origin = self.origin
+        self.readiness.feed(msg)
         self.intake.feed(msg)
 
     # ----------------------------------------------------------------- session
     def connect(self, arm: bool = True) -> None:
-        """Wait for the vehicle, learn its clock mode, request streams and the origin, arm."""
+        """Wait for the vehicle, learn its clock mode, request streams and the origin, arm.
+
+        An ArduPilot vehicle is brought under control as autopilot.take_control says (its
+        parameters, mode, readiness, then arming); its episodes reset by driving back."""
         self.link.wait_vehicle()
+        ardupilot = self.link.vehicle_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        suggested = suggested_profile(self.link)
+        if suggested and suggested != self.config.profile.name and (ardupilot or self.config.profile.name == "sim"):
+            raise ConfigError("profile.name", None,
+                              f"{self.config.profile.name!r} does not drive this vehicle (autopilot "
+                              f"{self.link.vehicle_autopilot}, MAV_TYPE {self.link.vehicle_type}): "
+                              f"use --set profile.name={suggested}")
         self.intake.reset_clock()
         self.intake.rebooted = False
         ack = self.link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN])
@@ -97,15 +120,40 @@ class Bridge:
         step_ack = self.link.command(mavlink.MAV_CMD_USER_1, [-1.0, math.nan])
         self.lockstep = step_ack.result == mavlink.MAV_RESULT_DENIED
         self.link.frame = step_ack.result_param2
-        self.link.request_streams()
-        if arm:
+        readiness_streams = ((mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0),
+                             (mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, self.config.link.attitude_hz))
+        self.link.request_streams(readiness_streams if ardupilot else ())
+        if ardupilot:
+            self.real_vehicle = True
+            if arm:
+                self.vehicle_setup = take_control(
+                    self.link, self.profile, self.readiness, self.config.link.ready_timeout_s,
+                    self.config.safety.allow_unsafe_failsafe)
+                self._armed_by_us = True
+        elif arm:
             self.link.arm(True)
 
     def close(self) -> None:
+        """Neutral outputs, control handed back, and a vehicle we armed disarmed: on every exit."""
         try:
             self.profile.release()
+            if self._armed_by_us and self.link.link_up:
+                self._armed_by_us = False
+                try:
+                    self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0.0], retries=3)
+                except LinkError:
+                    pass  # it is going: the vehicle's own failsafe disarms it
         finally:
             self.link.close()
+
+    def estimator_summary(self) -> dict[str, float]:
+        """The EKF's non-zero counters, and the share of headings and fixes it gated (%)."""
+        counters: dict[str, float] = {k: v for k, v in sorted(self.ekf.counters.items()) if v}
+        for kind in ("heading", "position"):
+            fused = sum(self.ekf.counters[f"{kind}_{r}"] for r in ("accepted", "reacquired", "gated"))
+            if fused:
+                counters[f"{kind}_gated_pct"] = round(100.0 * self.ekf.counters[f"{kind}_gated"] / fused, 2)
+        return counters
 
     # ----------------------------------------------------------------- episodes
     def begin_episode(self, north: float, east: float, heading: float, speed: float,
@@ -115,12 +163,19 @@ class Bridge:
         noise_seed > 0 restarts the simulator's noise streams from it (exact resume). With
         `episode.reset: los` (a real vehicle: no reset exists) the vehicle is driven back to the
         start by LOS guidance instead, and the estimator keeps running."""
-        if self.config.episode.reset == "los":
+        if self.real_vehicle:
             return self.return_to_start(north, east, heading)
         self.reset_count += 1
-        self.link.command_ok(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
-                                                      float(self.reset_count), 0.0 if self.lockstep else 1.0,
-                                                      float(noise_seed)], "SIM_RESET")
+        ack = self.link.command(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
+                                                         float(self.reset_count), 0.0 if self.lockstep else 1.0,
+                                                         float(noise_seed)])
+        if ack.result == mavlink.MAV_RESULT_UNSUPPORTED:  # not our simulator: a real vehicle
+            log.warning("the vehicle does not take SIM_RESET: a real vehicle; episodes start by "
+                        "driving back to the start")
+            self.real_vehicle = True
+            return self.return_to_start(north, east, heading)
+        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise VehicleRefused(f"SIM_RESET refused by the simulator (MAV_RESULT {ack.result})")
         if not self.lockstep:
             self.link.poll(0.05)
         self.intake.start_epoch()
@@ -162,7 +217,9 @@ class Bridge:
                 self.guidance.reset()
                 while not self.path.is_finished(obs.estimate.north, obs.estimate.east):
                     if obs.time_s - start > self.RETURN_MAX_S:
-                        raise LinkError(f"return to start: not back within {self.RETURN_MAX_S:g}s")
+                        raise VehicleRefused(
+                            f"return to start: not back within {self.RETURN_MAX_S:g} s of vehicle time "
+                            f"({math.dist((obs.estimate.north, obs.estimate.east), leg_end):.0f} m to go)")
                     obs = self.step(controller(obs, self.config.link.control_period_s))
         finally:
             self.path = mission
@@ -207,7 +264,33 @@ class Bridge:
                 if time.monotonic() - waited_since > self.config.link.heartbeat_timeout_s:
                     raise LinkError("vehicle time stopped: no ATTITUDE for "
                                     f"{self.config.link.heartbeat_timeout_s:g}s although the link is up")
-        return self.observe(self.intake.vehicle_time_s or start, period)
+        obs = self.observe(self.intake.vehicle_time_s or start, period)
+        if not self.lockstep:
+            self._check_obeys(obs)
+        return obs
+
+    MIN_SPEED_M_S = 0.2  # slower than this under thrust counts as not moving
+
+    def _check_obeys(self, obs: Observation) -> None:
+        """No silent waits: a vehicle we armed that disarms, or one that does not move under
+        thrust for `safety.stall_timeout_s` of vehicle time, is reported with the likely cause."""
+        if self._armed_by_us and self.link.vehicle_armed is False:
+            raise VehicleRefused(f"{self.profile.autopilot} disarmed itself"
+                                 + self.link.reason_since(time.monotonic() - 10.0))
+        if self.profile.thrust <= 0 or obs.estimate.speed_over_ground >= self.MIN_SPEED_M_S:
+            self._slow_since = None
+            return
+        if self._slow_since is None:
+            self._slow_since = obs.time_s
+        elif obs.time_s - self._slow_since > self.config.safety.stall_timeout_s:
+            modes = self.profile.modes
+            mode = modes.get(self.link.vehicle_mode, f"custom mode {self.link.vehicle_mode}")
+            raise VehicleRefused(
+                f"{self.profile.autopilot} does not move: thrust {self.profile.thrust:.2f} commanded for "
+                f"{obs.time_s - self._slow_since:.0f} s, speed over ground {obs.estimate.speed_over_ground:.2f} m/s "
+                f"(heartbeat: {'armed' if self.link.vehicle_armed else 'disarmed'}, {mode}); likely: it "
+                f"ignores our override (mode, MAV_GCS_SYSID) or profile.thrust is too low"
+                + self.link.reason_since(time.monotonic() - 10.0))
 
     def stop_control(self, why: str) -> None:
         """Safety stop: centre the rudder and hand control back."""

@@ -42,6 +42,7 @@ then never be completed. `summary()` (logged on close) counts what the signing c
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -50,6 +51,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from auv_sil.errors import RuntimeFailure
 from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, companion_heartbeat, connect, mavlink, pack, read_messages
 from auv_sil.sections.link import LinkConfig
 from auv_sil import signing
@@ -65,14 +67,20 @@ NOT_IN_A_STEP = ("HEARTBEAT", "COMMAND_ACK", "MESSAGE_INTERVAL")  # never sent i
 FENCE_COMMAND = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL  # answered by an ack + MESSAGE_INTERVAL, no side effect
 
 
-class LinkError(RuntimeError):
-    """The vehicle did not answer (no heartbeat, no ack) or refused."""
+class LinkError(RuntimeFailure):
+    """The vehicle did not answer (no heartbeat, no ack): the link may come back."""
+
+
+class VehicleRefused(RuntimeFailure):
+    """The vehicle answers but will not do what we need (arm, mode, parameters, it does not move):
+    trying again as it is will not help; the message says why, in the vehicle's words."""
 
 
 @dataclass
 class LinkStats:
     received: int = 0
-    bad_data: int = 0
+    bad_data: int = 0  # malformed frames
+    unknown: collections.Counter = field(default_factory=collections.Counter)  # ids our dialect lacks
     step_resends: int = 0
     step_replays: int = 0  # repeats asked for because the step's telemetry had a gap
     presumed_gaps: int = 0  # missing sequence numbers presumed to be non-telemetry frames
@@ -83,13 +91,20 @@ class LinkStats:
     events: list[str] = field(default_factory=list)
 
 
+def result_name(result: int) -> str:
+    """MAV_RESULT_DENIED etc. for a COMMAND_ACK result."""
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
 class VehicleLink:
     """One MAVLink connection to a vehicle, seen from the companion computer."""
 
-    def __init__(self, cfg: LinkConfig, master: str | None = None, tlog: TlogWriter | None = None):
+    def __init__(self, cfg: LinkConfig, master: str | None = None, tlog: TlogWriter | None = None,
+                 dialect: str = "common"):
         self.cfg = cfg
         self.connection = master or cfg.master
-        self.conn = connect(self.connection, cfg.system_id, cfg.component_id)
+        self.conn = connect(self.connection, cfg.system_id, cfg.component_id, dialect)
         if cfg.signing_key_file:
             signing.sign(self.conn.mav, load_key(cfg.signing_key_file, "link.signing_key_file"), link_id=1)
         self.mav = self.conn.mav
@@ -97,6 +112,10 @@ class VehicleLink:
         self.target_system = 0
         self.target_component = 0
         self.vehicle_type: int | None = None
+        self.vehicle_autopilot: int | None = None
+        self.vehicle_mode: int | None = None  # HEARTBEAT custom_mode
+        self.vehicle_armed: bool | None = None
+        self.statustexts: collections.deque[tuple[float, str]] = collections.deque(maxlen=50)
         self.last_vehicle_heartbeat: float | None = None
         self.link_up = False
         self.frame = 0  # the last lockstep step the vehicle confirmed
@@ -142,7 +161,7 @@ class VehicleLink:
                 return msgs
         for _ in range(10000):
             try:
-                batch, bad, more = read_messages(self.conn)
+                batch, bad, more = read_messages(self.conn, self.stats.unknown)
             except Exception as err:  # a parser error must not stop the companion
                 self.stats.bad_data += 1
                 log.debug("parser error: %r", err)
@@ -165,10 +184,17 @@ class VehicleLink:
                 self.target_system = msg.get_srcSystem()
                 self.target_component = msg.get_srcComponent()
                 self.vehicle_type = msg.type
+                self.vehicle_autopilot = msg.autopilot
+                self.vehicle_mode = msg.custom_mode
+                self.vehicle_armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 self.last_vehicle_heartbeat = time.monotonic()
                 if not self.link_up:
                     self.link_up = True
                     self._event(f"link up: vehicle {self.target_system} type {msg.type}")
+        elif msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == self.target_system:
+            text = msg.text.rstrip("\x00").strip()
+            self.statustexts.append((time.monotonic(), text))
+            log.info("vehicle says: %s", text)
         if not self._track_vehicle_frame(msg):
             return
         for listener in self.listeners:
@@ -256,24 +282,61 @@ class VehicleLink:
         raise LinkError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
 
     def command_ok(self, command: int, params: list[float], what: str) -> Any:
+        since = time.monotonic()
         ack = self.command(command, params)
         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"{what} refused by the vehicle (MAV_RESULT {ack.result})")
+            self.poll(0.2)  # the reason (STATUSTEXT) may follow the ack
+            raise VehicleRefused(f"{what} refused by the vehicle ({result_name(ack.result)})"
+                                 + self.reason_since(since))
         return ack
+
+    def texts_since(self, since: float) -> list[str]:
+        """The vehicle's STATUSTEXT messages since monotonic time `since`, oldest first."""
+        return [text for at, text in self.statustexts if at >= since]
+
+    def reason_since(self, since: float) -> str:
+        """': <the vehicle's latest words>' since `since`, or '' when it said nothing."""
+        texts = self.texts_since(since)
+        return f": {texts[-1]}" if texts else ""
+
+    def read_parameters(self, names: tuple[str, ...], timeout_s: float = 3.0) -> dict[str, float]:
+        """PARAM_REQUEST_READ each name (re-asked every 0.5 s); the ones the vehicle has, by name.
+        A name the vehicle does not know stays unanswered and is left out after timeout_s."""
+        wanted = set(names)
+        found: dict[str, float] = {}
+        deadline = time.monotonic() + timeout_s
+        next_ask = 0.0
+        while wanted - found.keys() and time.monotonic() < deadline:
+            if time.monotonic() >= next_ask:
+                for name in sorted(wanted - found.keys()):
+                    self.send(mavlink.MAVLink_param_request_read_message(
+                        self.target_system, self.target_component, name.encode(), -1))
+                next_ask = time.monotonic() + 0.5
+            for msg in self.poll(0.1):
+                if msg.get_type() == "PARAM_VALUE":
+                    name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+                    if name in wanted:
+                        found[name] = float(msg.param_value)
+        return found
 
     def set_message_interval(self, msg_id: int, rate_hz: float) -> None:
         interval_us = -1 if rate_hz <= 0 else 1e6 / rate_hz
         self.command_ok(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, interval_us],
                         f"SET_MESSAGE_INTERVAL({msg_id})")
 
-    def request_streams(self) -> None:
-        """Ask for the streams the bridge needs at the configured rates."""
+    def request_streams(self, optional: tuple[tuple[int, float], ...] = ()) -> None:
+        """Ask for the streams the bridge needs at the configured rates; then for the optional
+        ones ((message id, Hz): ground truth, which only a simulator has, and what a real
+        vehicle's readiness is read from), which a vehicle may refuse."""
         cfg = self.cfg
         for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_ATTITUDE, cfg.attitude_hz),
                            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, cfg.position_hz),
-                           (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.position_hz),
-                           (mavlink.MAVLINK_MSG_ID_SIM_STATE, cfg.sim_state_hz)):
+                           (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.position_hz)):
             self.set_message_interval(msg_id, hz)
+        for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SIM_STATE, cfg.sim_state_hz),) + optional:
+            ack = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1 if hz <= 0 else 1e6 / hz])
+            if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+                log.info("the vehicle does not stream message %d (%s)", msg_id, result_name(ack.result))
 
     def arm(self, armed: bool = True) -> None:
         self.command_ok(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if armed else 0.0],
@@ -470,7 +533,10 @@ class VehicleLink:
         """The link's counters, with what the signing check refused (when signing is on): the
         vehicle's frames refused, and of them the replays (a datagram duplicated on the way, or
         overtaken by a newer one)."""
-        out = {k: v for k, v in vars(self.stats).items() if k != "events"}
+        out = {k: v for k, v in vars(self.stats).items() if k not in ("events", "unknown")}
+        out["unknown_messages"] = sum(self.stats.unknown.values())
+        if self.stats.unknown:
+            out["unknown_ids"] = dict(self.stats.unknown.most_common(5))
         if self.cfg.signing_key_file:
             out.update(signing.refusals(self.mav))
         return out

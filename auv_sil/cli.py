@@ -15,6 +15,7 @@ import sys
 from typing import Any, Callable
 
 from auv_sil.config import ConfigError, load_config
+from auv_sil.errors import RuntimeFailure
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -379,6 +380,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"auv-sil {args.command}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
+        return EXIT_RUNTIME
+    except RuntimeFailure as err:  # the user can act on it: one line, and what finished before it
+        if err.summary is not None:
+            print(json.dumps(err.summary), flush=True)
+        print(f"auv-sil {args.command}: {err}", file=sys.stderr)
         return EXIT_RUNTIME
     except Exception as err:  # a runtime failure: say what, exit 1
         logging.getLogger("auv_sil").exception("%s failed", args.command)

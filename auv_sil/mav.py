@@ -22,6 +22,8 @@ Simulation-only commands use the standard user command ids of common.xml (no cus
 
 from __future__ import annotations
 
+import collections
+import importlib
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -62,14 +64,28 @@ def encoder(system_id: int, component_id: int) -> mavlink.MAVLink:
     return mav
 
 
-def connect(connection: str, system_id: int, component_id: int):
-    """Open a pymavlink connection string (udpin:/udpout:/tcp:/serial) in MAVLink 2."""
+DIALECTS = ("common", "ardupilotmega")
+"""What a link can parse: standard messages, or ArduPilot's superset of them."""
+
+
+def connect(connection: str, system_id: int, component_id: int, dialect: str = "common"):
+    """Open a pymavlink connection string (udpin:/udpout:/tcp:/serial) in MAVLink 2.
+
+    `dialect` is what the link parses: "ardupilotmega" towards ArduPilot, which sends its own
+    messages (AHRS2, EKF_STATUS_REPORT, ...) beside the common ones. Messages are still built
+    from common.xml (`mavlink`), which both dialects share byte for byte."""
+    if dialect not in DIALECTS:
+        raise ValueError(f"unknown MAVLink dialect {dialect!r} (known: {', '.join(DIALECTS)})")
     try:
         conn = mavutil.mavlink_connection(
             connection, source_system=system_id, source_component=component_id, autoreconnect=True
         )
     except (OSError, ValueError) as err:
         raise ConnectionError(f"cannot open MAVLink connection {connection!r}: {err}") from err
+    if dialect != "common":
+        # mavutil's own dialect switch is process-wide; a parser of our own is per link
+        module = importlib.import_module(f"pymavlink.dialects.v20.{dialect}")
+        conn.mav = module.MAVLink(conn, srcSystem=system_id, srcComponent=component_id)
     conn.mav.robust_parsing = True
     return conn
 
@@ -79,18 +95,26 @@ def is_datagram_link(conn) -> bool:
     return isinstance(conn, mavutil.mavudp)
 
 
-def read_messages(conn) -> tuple[list, int, bool]:
+def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[list, int, bool]:
     """Read one datagram (UDP) or what is waiting (stream links) and parse it.
 
     Returns (messages, bad_frames, more): BAD_DATA frames are counted, not returned. On UDP a
     datagram is parsed on its own: a truncated frame at its end is dropped and counted instead of
     swallowing the start of the next datagram. `more` is False when nothing was waiting.
+
+    A frame whose message id the link's dialect does not know (UNKNOWN_<id>) is counted in
+    `unknown` by id when given (a peer speaking a larger dialect: not an error), else as bad (for
+    a common.xml peer it is a corrupted frame: pymavlink returns it without a CRC check).
     """
     if not is_datagram_link(conn):
         msg = conn.recv_msg()
         if msg is None:
             return [], 0, False
-        bad = msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN")
+        kind = msg.get_type()
+        if kind.startswith("UNKNOWN") and unknown is not None:
+            unknown[kind] += 1
+            return [], 0, True
+        bad = kind == "BAD_DATA" or kind.startswith("UNKNOWN")
         return ([], 1, True) if bad else ([msg], 0, True)
     data = conn.recv()
     if not data:
@@ -110,5 +134,13 @@ def read_messages(conn) -> tuple[list, int, bool]:
         parser.have_prefix_error = False
     # pymavlink returns a frame with an unknown message id as UNKNOWN_<id> without a CRC check
     # (it cannot know the CRC extra): for a common.xml peer that is a corrupted frame.
-    good = [m for m in parsed if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")]
-    return good, len(parsed) - len(good) + int(leftover), True
+    good, bad = [], int(leftover)
+    for msg in parsed:
+        kind = msg.get_type()
+        if kind.startswith("UNKNOWN") and unknown is not None:
+            unknown[kind] += 1
+        elif kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+            bad += 1
+        else:
+            good.append(msg)
+    return good, bad, True

@@ -32,6 +32,7 @@ from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
+from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
 from autopilot_bridge.features import state_dim
@@ -148,7 +149,8 @@ class Learner:
     # ----------------------------------------------------------------- loop
     def run(self, episodes: int) -> dict[str, Any]:
         started = time.monotonic()
-        rows = []
+        rows: list[dict[str, Any]] = []
+        failure: RuntimeFailure | None = None
         try:
             self.bridge.connect()
             self.recorder.log_event(f"learner {self.config.agent.kind} connected "
@@ -174,12 +176,23 @@ class Learner:
                 if self.episode % self.config.episode.checkpoint_every == 0:
                     self.checkpoint()
             self.checkpoint()
+        except RuntimeFailure as err:  # a refusing vehicle: keep what finished, say why
+            failure = err
+            self.checkpoint()
         finally:
             self.close()
+        summary = self._summary(rows, started)
+        if failure is not None:
+            summary["error"] = str(failure)
+            raise RuntimeFailure(str(failure), summary) from None
+        return summary
+
+    def _summary(self, rows: list[dict[str, Any]], started: float) -> dict[str, Any]:
         return {
             "command": "learn", "agent": self.config.agent.kind, "task": self.config.path.task,
             "run_dir": str(self.run_dir), "episodes_done": self.episode,
             "interrupted": self.stop_requested, "lockstep": self.bridge.lockstep,
+            "real_vehicle": self.bridge.real_vehicle,
             "final_mean_abs_d_m": rows[-1]["mean_abs_d_m"] if rows else None,
             "best_mean_abs_d_m": min((r["mean_abs_d_m"] for r in rows), default=None),
             "steps": self.agent.steps, "updates": self.agent.updates,
@@ -188,6 +201,7 @@ class Learner:
             "clock_anomalies": self.clock_anomalies,
             "station_losses": self.station.station_losses if self.station else 0,
             "station_reconnects": self.station.reconnects if self.station else 0,
+            "estimator": self.bridge.estimator_summary(),
             "wall_time_s": round(time.monotonic() - started, 2),
         }
 

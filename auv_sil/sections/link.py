@@ -20,6 +20,10 @@ class LinkConfig:
     """Link is lost after this long without a vehicle heartbeat."""
     connect_timeout_s: float = 30.0
     """How long to wait for the first vehicle heartbeat."""
+    ready_timeout_s: float = 180.0
+    """A real autopilot (ArduPilot): how long to wait, from its first heartbeat, until it is in
+    the mode the profile needs, ready and armed (SITL needs ~20-40 s of vehicle time for its EKF
+    origin); progress is reported every 5 s, and the vehicle's last reason when it runs out."""
     reconnect_timeout_s: float = 300.0
     """learn: after a link loss, wait this long for the vehicle to come back before giving up."""
     step_timeout_s: float = 0.05
@@ -46,7 +50,8 @@ class LinkConfig:
         for key in ("system_id",):
             require(1 <= getattr(self, key) <= 255, key, "must be a MAVLink id in 1..255")
         require(0 <= self.component_id <= 255, "component_id", "must be in 0..255")
-        for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s", "reconnect_timeout_s"):
+        for key in ("heartbeat_timeout_s", "connect_timeout_s", "step_timeout_s", "reconnect_timeout_s",
+                    "ready_timeout_s"):
             require(getattr(self, key) > 0, key, "must be > 0")
         require(-90 <= self.origin_lat_deg <= 90, "origin_lat_deg", "must be in [-90, 90]")
         require(-180 <= self.origin_lon_deg <= 180, "origin_lon_deg", "must be in [-180, 180]")
