@@ -210,6 +210,15 @@ def _up_parser(sub: Any) -> None:
     p.add_argument("--save", metavar="FILE.rrd", help="write the run's rerun recording (all three processes) here")
     p.add_argument("--viewer", action="store_true", help="spawn a rerun viewer and stream the run to it live")
     p.add_argument("--ports", metavar="L,S", help="UDP ports for the learner's vehicle and station links (default: free ones)")
+    p.add_argument("--firmware", metavar="ARDUROVER",
+                   help="firmware in the loop: ArduPilot SITL (build/sitl/bin/ardurover) flies our physics "
+                        "over its JSON backend (UDP 9002) and the learner drives the firmware (tcp:127.0.0.1:5760, "
+                        "profile ardupilot-rover); --speed X is its --speedup. Run it in a private network "
+                        "namespace: the firmware serves MAVLink on every interface")
+    p.add_argument("--firmware-defaults", metavar="F,G",
+                   help="the firmware's --defaults (default: rover.parm,motorboat.parm of its tree's Tools/autotest/default_params)")
+    p.add_argument("--firmware-timeout", type=float, default=3600.0, metavar="S",
+                   help="wall-clock bound of the firmware process, s (default 3600)")
     p.set_defaults(run=run_up)
 
 
@@ -233,6 +242,7 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
         except ValueError:
             raise BadInput(f"--ports must be two port numbers L,S, got {args.ports!r}") from None
         ports = (learner_port, station_port)
+    firmware = _firmware(args) if args.firmware else None
     recording_args = []
     if args.viewer:
         from auv_sil.recording import spawn_viewer
@@ -241,7 +251,31 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
         recording_args = ["--set", "recording.stream_to_viewer=true"]
     return up(args.config, args.overrides, args.agent, args.trainer, args.episodes, lockstep,
               args.speed, run_dir, args.gcs_port, resume=args.resume, ports=ports,
-              save=Path(args.save) if args.save else None, recording_args=recording_args)
+              save=Path(args.save) if args.save else None, recording_args=recording_args, firmware=firmware)
+
+
+def _firmware(args: argparse.Namespace) -> Any:
+    """`up --firmware`: the SITL binary, its parameter files and its bound, checked up front."""
+    from pathlib import Path
+
+    from auv_sil.launcher import Firmware
+
+    binary = Path(args.firmware)
+    if not (binary.is_file() and os.access(binary, os.X_OK)):
+        raise BadInput(f"--firmware {binary}: not an executable file (ArduPilot's build/sitl/bin/ardurover)")
+    if args.lockstep:
+        raise BadInput("--firmware: the firmware is the clock (lock-stepped to the physics); use --speed X for its --speedup")
+    if not 0 < args.firmware_timeout:
+        raise BadInput(f"--firmware-timeout must be > 0 s, got {args.firmware_timeout}")
+    if args.firmware_defaults:
+        files = [Path(f) for f in args.firmware_defaults.split(",")]
+    else:
+        params = binary.resolve().parent.parent.parent.parent / "Tools/autotest/default_params"  # tree/build/sitl/bin
+        files = [params / "rover.parm", params / "motorboat.parm"]
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise BadInput(f"--firmware-defaults: no such parameter file: {', '.join(missing)}")
+    return Firmware(binary.resolve(), ",".join(str(f.resolve()) for f in files), args.firmware_timeout)
 
 
 def _netem_parser(sub: Any) -> None:

@@ -69,18 +69,21 @@ class Stack:
         """Start `python -m auv_sil ARGS`; a foreground child keeps the terminal (the console)."""
         cmd = [sys.executable, "-m", "auv_sil", *args]
         log.info("starting %s: %s", name, " ".join(cmd[2:]))
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        if foreground:
-            proc = subprocess.Popen(cmd, env=env)
-            child = Child(name, proc, None)
-        else:
-            log_path = self.run_dir / "logs" / f"{name}.log"
-            out = open(log_path, "w")
-            # own process group: a terminal Ctrl-C reaches `up` only, which stops children in order
-            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=env, start_new_session=True)
-            out.close()
-            child = Child(name, proc, log_path)
+        if not foreground:
+            return self.start_command(name, cmd)
+        child = Child(name, subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"}), None)
+        self.children.append(child)
+        return child
+
+    def start_command(self, name: str, cmd: list[str], cwd: Path | None = None) -> Child:
+        """Start any command in the background, its output in `<run_dir>/logs/<name>.log`."""
+        log_path = self.run_dir / "logs" / f"{name}.log"
+        out = open(log_path, "w")
+        # own process group: a terminal Ctrl-C reaches `up` only, which stops children in order
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"}, cwd=cwd, start_new_session=True)
+        out.close()
+        child = Child(name, proc, log_path)
         self.children.append(child)
         return child
 
@@ -125,10 +128,57 @@ def last_json(text: str) -> dict[str, Any] | None:
     return None
 
 
+@dataclass(frozen=True)
+class Firmware:
+    """ArduPilot SITL as the vehicle (`up --firmware`): it flies our physics over its JSON backend."""
+
+    binary: Path
+    """build/sitl/bin/ardurover of an ArduPilot tree."""
+    defaults: str
+    """--defaults of the firmware: comma-separated parameter files."""
+    timeout_s: float
+    """Wall-clock bound of the firmware process (it is stopped with the stack before that)."""
+    json_address: str = "127.0.0.1:9002"
+    """Where the physics listens (ArduPilot's default for `--model JSON:127.0.0.1`)."""
+    master: str = "tcp:127.0.0.1:5760"
+    """The firmware's MAVLink port (SERIAL0), where the learner connects."""
+
+    def command(self, speedup: float) -> list[str]:
+        host = self.json_address.rpartition(":")[0]
+        return ["timeout", str(int(self.timeout_s)), str(self.binary), "--model", f"JSON:{host}",
+                "--speedup", f"{speedup:g}", "--defaults", self.defaults, "-I0"]
+
+
+def start_vehicle(stack: Stack, common: list[str], rec: list[str], lockstep: bool, speed: float | None,
+                  learner_port: int, gcs_port: int, firmware: Firmware | None) -> tuple[Child, str]:
+    """Start the vehicle: our simulator on MAVLink, or our physics under the firmware (firmware in
+    the loop: the firmware's own working directory is `<run_dir>/firmware`). Returns the sim
+    child and the connection string the learner uses."""
+    tlog = ["--tlog", str(stack.run_dir / "sim.tlog")]  # also where the sim's recording part goes
+    if firmware is None:
+        clock = ["--lockstep"] if lockstep else ["--speed", str(speed or 1.0)]
+        sim = stack.start("sim", ["sim", *common, *clock, "--out", f"udpout:127.0.0.1:{learner_port}",
+                                  "--out", f"udpout:127.0.0.1:{gcs_port}", *tlog, *rec])
+        stack.wait_healthy(sim, "vehicle up")
+        print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
+              f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
+        return sim, f"udpin:127.0.0.1:{learner_port}"
+    sim = stack.start("sim", ["sim", *common, "--ardupilot-json", firmware.json_address, *tlog, *rec])
+    stack.wait_healthy(sim, "ArduPilot JSON physics up")
+    workdir = stack.run_dir / "firmware"
+    workdir.mkdir(parents=True, exist_ok=True)
+    fw = stack.start_command("firmware", firmware.command(speed or 1.0), cwd=workdir)
+    stack.wait_healthy(fw, "Waiting for connection")  # it boots when the learner connects
+    print(f"auv-sil up: firmware {firmware.binary} on {firmware.master} (its log: {fw.log_path})",
+          file=sys.stderr, flush=True)
+    return sim, firmware.master
+
+
 def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: str, episodes: int,
            lockstep: bool, speed: float | None, run_dir: Path, gcs_port: int = 14550,
            recording_args: list[str] | None = None, resume: bool = False,
-           ports: tuple[int, int] | None = None, save: Path | None = None) -> dict[str, Any]:
+           ports: tuple[int, int] | None = None, save: Path | None = None,
+           firmware: Firmware | None = None) -> dict[str, Any]:
     # The children bind seconds after we pick (imports), so concurrent `up`s must be handed
     # distinct ports by their parent (experiment does); alone, free ports are fine.
     learner_port, station_port = ports or (free_udp_port(), free_udp_port())
@@ -146,16 +196,12 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     try:
-        clock = ["--lockstep"] if lockstep else ["--speed", str(speed or 1.0)]
-        sim = stack.start("sim", ["sim", *common, *clock, "--out", f"udpout:127.0.0.1:{learner_port}",
-                                  "--out", f"udpout:127.0.0.1:{gcs_port}", "--tlog", str(run_dir / "sim.tlog"), *rec])
-        stack.wait_healthy(sim, "vehicle up")
-        print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
-              f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
+        sim, master = start_vehicle(stack, common, rec, lockstep, speed, learner_port, gcs_port, firmware)
+        profile = ["--set", "profile.name=ardupilot-rover"] if firmware else []  # before the user's --set
         learner = stack.start("learner", [
-            "learn", *common, *rec, "--agent", agent, "--episodes", str(episodes),
+            "learn", *profile, *common, *rec, "--agent", agent, "--episodes", str(episodes),
             *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
-            "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
+            "--master", master, "--station", f"udpin:127.0.0.1:{station_port}",
             "--set", f"trainer.kind={trainer}"])
         stack.wait_healthy(learner, "link up")
         station = None
@@ -187,5 +233,6 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
         "learner": learner_summary,
         "station": last_json(station.log_text()) if station is not None and station.log_path else None,
         "sim": last_json(sim.log_text()),
+        "firmware": str(firmware.binary) if firmware else None,
         "logs": str(run_dir / "logs"),
     }
