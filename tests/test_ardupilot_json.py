@@ -314,3 +314,26 @@ def test_firmware_frames_integrate_their_exact_duration():
     lone = make_vehicle()
     lone.advance(1 / 1200, 0.2, (0.0, 0.0))  # the control-step clock: under half a step is no step
     assert lone.state.north == 0.0
+
+
+def _fake_binary(tmp_path):
+    binary = tmp_path / "ardurover"
+    binary.write_text("#!/bin/sh\nexit 0\n")
+    binary.chmod(0o755)
+    return binary
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--firmware", "/no/such/ardurover"], "not an executable file"),
+    (["--firmware", "{bin}", "--firmware-defaults", "/no/such/rover.parm"], "no such parameter file"),
+    (["--firmware", "{bin}"], "no such parameter file"),  # no ArduPilot tree around the binary
+    (["--firmware", "{bin}", "--lockstep"], "the firmware is the clock"),
+])
+def test_up_refuses_a_bad_firmware_in_one_line(argv, words, tmp_path):
+    binary = _fake_binary(tmp_path)
+    argv = [a.format(bin=binary) for a in argv]
+    result = subprocess.run([sys.executable, "-m", "auv_sil", "up", *argv, "--run-dir", str(tmp_path / "run")],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr

@@ -53,3 +53,22 @@ def test_real_ardurover_boots_on_our_physics_and_drives_the_remus_where_it_is_to
     sim = probe["sim"]
     assert sim["steps"] == sim["frames"] - sim["repeats"] and sim["resets"] == 0
     assert sum(sim["bad_frames"].values()) == 0
+
+
+def test_up_with_the_firmware_learns_through_it(tmp_path):
+    """`auv-sil up --firmware`: physics, firmware and learner in one command; a short DQNE episode."""
+    run_dir = tmp_path / "run"
+    script = ("ip link set lo up && exec timeout 600 " + " ".join([
+        sys.executable, "-m", "auv_sil", "up", "--firmware", str(FIRMWARE), "--speed", "3",
+        "--agent", "dqne", "--trainer", "none", "--episodes", "1", "--run-dir", str(run_dir),
+        "--set", "path.length_m=40", "--set", "episode.max_steps=300"]))
+    result = subprocess.run(["timeout", "660", "unshare", "-n", "sh", "-c", script], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=700)
+    lines = [ln for ln in result.stdout.splitlines() if ln.startswith("{")]
+    assert result.returncode == 0 and lines, result.stdout[-2000:] + result.stderr[-3000:]
+    summary = json.loads(lines[-1])
+    assert summary["learner"]["episodes_done"] == 1 and summary["learner"]["real_vehicle"] is True
+    sim = summary["sim"]
+    assert sim["mode"] == "ardupilot-json" and sim["steps"] > 10_000 and sim["resets"] == 0
+    assert (run_dir / "firmware" / "eeprom.bin").exists()  # the firmware ran in its own directory
+    assert (run_dir / "recording.sim.rrd").exists()  # truth from the physics, beside the learner's part
