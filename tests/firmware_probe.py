@@ -14,7 +14,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -23,13 +22,9 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+from auv_sil.launcher import Firmware, Stack, last_json  # noqa: E402
+
 READY_TEXT = "is using GPS"  # the EKF has a position (after "ArduPilot Ready", "EKF3 IMU0 initialised")
-
-
-def start(cmd: list[str], log: Path, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, cwd=cwd, stdout=open(log, "w"), stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
 def connect(deadline: float):
@@ -83,17 +78,17 @@ def main() -> int:
     tree, work = Path(args.ardupilot), Path(args.workdir)
     (work / "firmware").mkdir(parents=True, exist_ok=True)
     defaults = ",".join(str(tree / "Tools/autotest/default_params" / f) for f in ("rover.parm", "motorboat.parm"))
-    budget = args.ready_timeout + args.drive_s + 60
-    sim = start([sys.executable, "-m", "auv_sil", "sim", "--ardupilot-json", "127.0.0.1:9002"], work / "sim.log", REPO)
-    time.sleep(3.0)  # imports; the firmware resends its first frame every second anyway
-    firmware = start(["timeout", str(int(budget)), str(tree / "build/sitl/bin/ardurover"), "--model", "JSON:127.0.0.1",
-                      "--speedup", str(args.speedup), "--defaults", defaults, "-I0"], work / "firmware.log", work / "firmware")
+    firmware = Firmware(tree / "build/sitl/bin/ardurover", defaults, args.ready_timeout + args.drive_s + 60)
+    stack = Stack(work)  # logs in work/logs; stopped by pid: SIGINT, then kill
+    sim = stack.start("sim", ["sim", "--ardupilot-json", firmware.json_address])
+    stack.wait_healthy(sim, "ArduPilot JSON physics up")
+    fw = stack.start_command("firmware", firmware.command(args.speedup), cwd=work / "firmware")
     result: dict = {"speedup": args.speedup}
     seen: dict = {}
     texts: list[str] = []
     try:
         started = time.monotonic()
-        conn = connect(started + 30)
+        conn = connect(started + 30)  # the firmware boots once a client is on its port
         conn.mav.request_data_stream_send(conn.target_system, conn.target_component,
                                           mavutil.mavlink.MAV_DATA_STREAM_ALL, 10, 1)
         while time.monotonic() - started < args.ready_timeout:
@@ -137,19 +132,10 @@ def main() -> int:
         result["boot_ms_end"] = getattr(seen.get("SYSTEM_TIME"), "time_boot_ms", None)
         result["wall_s"] = round(time.monotonic() - started, 1)
     finally:
-        for proc in (firmware, sim):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        log = (work / "firmware.log").read_text(errors="replace")
-        result["json_received"] = "JSON received:" in log
+        stack.stop()
+        result["json_received"] = "JSON received:" in fw.log_text()
         result["statustexts"] = texts[-40:]
-        sim_lines = [ln for ln in (work / "sim.log").read_text(errors="replace").splitlines() if ln.startswith("{")]
-        result["sim"] = json.loads(sim_lines[-1]) if sim_lines else None
+        result["sim"] = last_json(sim.log_text())
         print(json.dumps(result), flush=True)
     return 0
 

@@ -18,7 +18,7 @@ import threading
 import pytest
 
 from auv_sil.config import load_config
-from conftest import REPO, Proc, free_udp_port
+from conftest import Proc, free_udp_port
 from vehicle_sim.ardupilot_json import JsonPhysics, JsonPhysicsServer
 
 MAGIC_16, MAGIC_32 = 18458, 29569
