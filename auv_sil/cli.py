@@ -225,6 +225,7 @@ def _up_parser(sub: Any) -> None:
 def run_up(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
+    firmware = _firmware(args) if args.firmware else None  # before the slow imports: a typo fails at once
     from auv_sil.launcher import run_up as up
     from learner.training import run_name
 
@@ -242,7 +243,6 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
         except ValueError:
             raise BadInput(f"--ports must be two port numbers L,S, got {args.ports!r}") from None
         ports = (learner_port, station_port)
-    firmware = _firmware(args) if args.firmware else None
     recording_args = []
     if args.viewer:
         from auv_sil.recording import spawn_viewer

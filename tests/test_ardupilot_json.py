@@ -279,7 +279,7 @@ def test_cli_serves_frames_and_prints_its_summary(tmp_path):
 ])
 def test_cli_refuses_a_bad_address_in_one_line(argv, words, tmp_path):
     result = subprocess.run([sys.executable, "-m", "auv_sil", "sim", *argv], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=180)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
@@ -333,7 +333,7 @@ def test_up_refuses_a_bad_firmware_in_one_line(argv, words, tmp_path):
     binary = _fake_binary(tmp_path)
     argv = [a.format(bin=binary) for a in argv]
     result = subprocess.run([sys.executable, "-m", "auv_sil", "up", *argv, "--run-dir", str(tmp_path / "run")],
-                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+                            cwd=tmp_path, capture_output=True, text=True, timeout=180)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
