@@ -16,10 +16,11 @@ import sys
 import threading
 
 import pytest
+from hypothesis import given, strategies as st
 
 from auv_sil.config import load_config
 from conftest import Proc, free_udp_port
-from vehicle_sim.ardupilot_json import JsonPhysics, JsonPhysicsServer
+from vehicle_sim.ardupilot_json import GRAVITY, JsonPhysics, JsonPhysicsServer, state_line
 
 MAGIC_16, MAGIC_32 = 18458, 29569
 TRIM = 1500
@@ -337,3 +338,14 @@ def test_up_refuses_a_bad_firmware_in_one_line(argv, words, tmp_path):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr, result.stderr
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(st.tuples(finite, finite, finite, finite, st.tuples(finite, finite), finite, st.tuples(finite, finite)))
+def test_the_state_line_is_exactly_the_compact_json_of_the_state(args):
+    t, north, east, heading, velocity, yaw_rate, accel = args
+    state = {"timestamp": t, "imu": {"gyro": [0.0, 0.0, yaw_rate], "accel_body": [*accel, -GRAVITY]},
+             "position": [north, east, 0.0], "attitude": [0.0, 0.0, heading], "velocity": [*velocity, 0.0]}
+    assert state_line(*args) == b"\n" + json.dumps(state, separators=(",", ":")).encode() + b"\n"

@@ -28,7 +28,6 @@ servo-to-actuator conventions are in auv_sil/sections/firmware_json.py.
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import math
 import socket
@@ -85,15 +84,14 @@ def parse_servo_frame(data: bytes) -> ServoFrame:
 
 def state_line(time_s: float, north: float, east: float, heading: float, velocity_ned: tuple[float, float],
                yaw_rate: float, accel_body_xy: tuple[float, float]) -> bytes:
-    """The JSON state the firmware takes, framed by newlines, compact (its parser needs that)."""
-    state = {
-        "timestamp": time_s,
-        "imu": {"gyro": [0.0, 0.0, yaw_rate], "accel_body": [accel_body_xy[0], accel_body_xy[1], -GRAVITY]},
-        "position": [north, east, 0.0],
-        "attitude": [0.0, 0.0, heading],
-        "velocity": [velocity_ned[0], velocity_ned[1], 0.0],
-    }
-    return b"\n" + json.dumps(state, separators=(",", ":")).encode() + b"\n"
+    """The JSON state the firmware takes, framed by newlines, compact (its parser needs that).
+
+    Formatted by hand: the same text as json.dumps(..., separators=(",", ":")) for finite floats
+    (repr), at a fifth of its cost, 1,200 times per simulated second."""
+    return (f'\n{{"timestamp":{time_s!r},"imu":{{"gyro":[0.0,0.0,{yaw_rate!r}],'
+            f'"accel_body":[{accel_body_xy[0]!r},{accel_body_xy[1]!r},{-GRAVITY!r}]}},'
+            f'"position":[{north!r},{east!r},0.0],"attitude":[0.0,0.0,{heading!r}],'
+            f'"velocity":[{velocity_ned[0]!r},{velocity_ned[1]!r},0.0]}}\n').encode()
 
 
 class JsonPhysics:
