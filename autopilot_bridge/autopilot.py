@@ -9,9 +9,10 @@ vehicle's own words, its STATUSTEXT):
    refusal unless `safety.allow_unsafe_failsafe`, when losing the learner would leave it moving.
 2. Put it in a mode the profile needs (Rover MANUAL; Sub MANUAL or STABILIZE), confirmed by its
    heartbeat.
-3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, and SYS_STATUS
-   saying its pre-arm checks pass; outputs neutral meanwhile (Rover refuses to arm while RC3 is
-   not neutral).
+3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, its own EKF
+   using an absolute position (EKF_STATUS_REPORT; ArduSub arms before it uses GPS, and its
+   position then jumps), and SYS_STATUS saying its pre-arm checks pass; outputs neutral meanwhile
+   (Rover refuses to arm while RC3 is not neutral).
 4. Arm, confirmed by its heartbeat; a refusal is retried while the vehicle is still getting ready,
    up to `link.ready_timeout_s`, then reported with the vehicle's last reason.
 """
@@ -29,6 +30,8 @@ from autopilot_bridge.profiles import OutputProfile, gcs_sysid
 log = logging.getLogger("autopilot_bridge.autopilot")
 
 PREARM_OK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+EKF_POS_HORIZ_ABS = 16  # ardupilotmega EKF_STATUS_FLAGS: absolute horizontal position good
+EKF_CONST_POS_MODE = 128  # ... not using any position source (holding a constant position)
 PROGRESS_EVERY_S = 5.0
 ARDUPILOT_TYPES = {mavlink.MAV_TYPE_GROUND_ROVER: "ardupilot-rover", mavlink.MAV_TYPE_SURFACE_BOAT: "ardupilot-rover",
                    mavlink.MAV_TYPE_SUBMARINE: "ardusub"}
@@ -50,6 +53,7 @@ class Readiness:
         self.origin = False
         self.position = False
         self.prearm_reported: bool | None = None  # None: no SYS_STATUS with the pre-arm bit yet
+        self.ekf_position: bool | None = None  # None: no EKF_STATUS_REPORT (not ArduPilot)
 
     def feed(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -59,6 +63,8 @@ class Readiness:
             self.position = True
         elif kind == "SYS_STATUS" and msg.onboard_control_sensors_present & PREARM_OK:
             self.prearm_reported = bool(msg.onboard_control_sensors_health & PREARM_OK)
+        elif kind == "EKF_STATUS_REPORT":
+            self.ekf_position = bool(msg.flags & EKF_POS_HORIZ_ABS) and not msg.flags & EKF_CONST_POS_MODE
 
     def missing(self) -> str | None:
         """What the vehicle still lacks before it can be armed, or None."""
@@ -66,6 +72,8 @@ class Readiness:
             return "no EKF origin yet (GPS_GLOBAL_ORIGIN)"
         if not self.position:
             return "no position fix yet (GLOBAL_POSITION_INT)"
+        if self.ekf_position is False:
+            return "its EKF has no absolute position yet (EKF_STATUS_REPORT)"
         if self.prearm_reported is False:
             return "pre-arm checks failing"
         return None
@@ -110,7 +118,7 @@ def check_parameters(link: VehicleLink, profile: OutputProfile, params: dict[str
     try:
         profile.adopt(params)
     except ValueError as err:
-        raise VehicleRefused(f"{profile.autopilot}'s parameters make no sense: {err}") from None
+        raise VehicleRefused(f"{profile.autopilot}: {err}") from None
     log.info("%s: steering %s, throttle %s", profile.autopilot, profile.steering, profile.throttle)
 
 

@@ -8,6 +8,7 @@ the simulator exactly one control period; in real time it waits one control peri
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import random
@@ -19,6 +20,7 @@ import numpy as np
 from auv_sil.config import ConfigError
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import mavlink
+from auv_sil.sections.estimator import AUTOPILOT_TUNING
 from auv_sil.tlog import TlogWriter
 from autopilot_bridge.estimator import NavEstimate, NavigationEKF
 from autopilot_bridge.features import state_and_reward
@@ -123,8 +125,9 @@ class Bridge:
         readiness_streams = ((mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0),
                              (mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, self.config.link.attitude_hz))
         self.link.request_streams(readiness_streams if ardupilot else ())
+        if ardupilot or self.link.vehicle_autopilot == mavlink.MAV_AUTOPILOT_PX4:
+            self._become_real_vehicle()
         if ardupilot:
-            self.real_vehicle = True
             if arm:
                 self.vehicle_setup = take_control(
                     self.link, self.profile, self.readiness, self.config.link.ready_timeout_s,
@@ -145,6 +148,16 @@ class Bridge:
                     pass  # it is going: the vehicle's own failsafe disarms it
         finally:
             self.link.close()
+
+    def _become_real_vehicle(self) -> None:
+        """A real autopilot: episodes drive back to the start, and the estimator takes the
+        autopilot tuning (estimator.tuning: auto) before it is first started."""
+        self.real_vehicle = True
+        cfg = self.config.estimator
+        if cfg.tuning == "auto" and self.ekf.cfg == cfg and not self.ekf.initialized:  # not yet retuned
+            self.ekf = NavigationEKF(dataclasses.replace(cfg, **AUTOPILOT_TUNING))
+            self.intake.ekf = self.ekf
+            log.info("estimator: autopilot tuning (%s)", ", ".join(f"{k}={v:g}" for k, v in AUTOPILOT_TUNING.items()))
 
     def estimator_summary(self) -> dict[str, float]:
         """The EKF's non-zero counters, and the share of headings and fixes it gated (%)."""
@@ -172,7 +185,7 @@ class Bridge:
         if ack.result == mavlink.MAV_RESULT_UNSUPPORTED:  # not our simulator: a real vehicle
             log.warning("the vehicle does not take SIM_RESET: a real vehicle; episodes start by "
                         "driving back to the start")
-            self.real_vehicle = True
+            self._become_real_vehicle()
             return self.return_to_start(north, east, heading)
         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
             raise VehicleRefused(f"SIM_RESET refused by the simulator (MAV_RESULT {ack.result})")
@@ -275,8 +288,9 @@ class Bridge:
         """No silent waits: a vehicle we armed that disarms, or one that does not move under
         thrust for `safety.stall_timeout_s` of vehicle time, is reported with the likely cause."""
         if self._armed_by_us and self.link.vehicle_armed is False:
-            raise VehicleRefused(f"{self.profile.autopilot} disarmed itself"
-                                 + self.link.reason_since(time.monotonic() - 10.0))
+            said = self.link.texts_since(time.monotonic() - 10.0)
+            why = [t for t in said if "arm" in t.lower() or "failsafe" in t.lower()] or said
+            raise VehicleRefused(f"{self.profile.autopilot} disarmed itself" + (f": {why[-1]}" if why else ""))
         if self.profile.thrust <= 0 or obs.estimate.speed_over_ground >= self.MIN_SPEED_M_S:
             self._slow_since = None
             return

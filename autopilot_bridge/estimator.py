@@ -59,6 +59,7 @@ over the filter's life (initialize() does not reset them).
 
 from __future__ import annotations
 
+import logging
 import math
 from bisect import bisect_left
 from dataclasses import dataclass
@@ -71,6 +72,8 @@ import auv_sil.config  # noqa: F401  first: importing a section module first is 
 from auv_sil.sections.estimator import EstimatorConfig
 
 __all__ = ["NavEstimate", "NavigationEKF", "wrap_angle"]
+
+log = logging.getLogger("autopilot_bridge.estimator")
 
 TWO_PI = 2.0 * math.pi
 N, E, PSI, U, R, CN, CE = range(7)
@@ -508,6 +511,7 @@ class NavigationEKF:
         else:
             kf.x, kf.P = x_prior, P_prior
             self._streaks[kind_index] += 1
+            log.debug("gated %s at t=%.2f: z=%s, Mahalanobis %.1f > %.1f", kind.name, time_s, z, distance, kind.gate)
             if not (self._reacquire_after and self._streaks[kind_index] >= self._reacquire_after):
                 return "gated"
             # The filter lost track: forget what it knew of the observed states, and make

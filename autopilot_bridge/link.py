@@ -52,7 +52,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from auv_sil.errors import RuntimeFailure
-from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, companion_heartbeat, connect, mavlink, pack, read_messages
+from auv_sil.mav import (CONSOLE_TEXT, MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, companion_heartbeat, connect,
+                         mavlink, pack, read_messages)
 from auv_sil.sections.link import LinkConfig
 from auv_sil import signing
 from auv_sil.signing import load_key
@@ -80,7 +81,7 @@ class VehicleRefused(RuntimeFailure):
 class LinkStats:
     received: int = 0
     bad_data: int = 0  # malformed frames
-    unknown: collections.Counter = field(default_factory=collections.Counter)  # ids our dialect lacks
+    unknown: collections.Counter = field(default_factory=collections.Counter)  # ids our dialect lacks, console text
     step_resends: int = 0
     step_replays: int = 0  # repeats asked for because the step's telemetry had a gap
     presumed_gaps: int = 0  # missing sequence numbers presumed to be non-telemetry frames
@@ -534,9 +535,11 @@ class VehicleLink:
         vehicle's frames refused, and of them the replays (a datagram duplicated on the way, or
         overtaken by a newer one)."""
         out = {k: v for k, v in vars(self.stats).items() if k not in ("events", "unknown")}
-        out["unknown_messages"] = sum(self.stats.unknown.values())
-        if self.stats.unknown:
-            out["unknown_ids"] = dict(self.stats.unknown.most_common(5))
+        unknown = {k: v for k, v in self.stats.unknown.items() if k != CONSOLE_TEXT}
+        out["unknown_messages"] = sum(unknown.values())
+        if unknown:
+            out["unknown_ids"] = dict(collections.Counter(unknown).most_common(5))
+        out["console_text_chunks"] = self.stats.unknown[CONSOLE_TEXT]
         if self.cfg.signing_key_file:
             out.update(signing.refusals(self.mav))
         return out

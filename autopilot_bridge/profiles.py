@@ -60,13 +60,15 @@ class PwmRange:
 class OutputProfile:
     """Base: scaling, reversal and re-sending of the rudder; subclasses build the messages.
 
-    Thrust: a profile with `commands_thrust` sends `cfg.thrust` forward with every setpoint once
+    Thrust: a profile with `commands_thrust` sends `cruise_thrust` forward with every setpoint once
     `engage()` was called (after arming), neutral before that and on release."""
 
     dialect = "common"
     """The MAVLink dialect the vehicle speaks (what the link parses)."""
     autopilot = "the vehicle"
     commands_thrust = False
+    default_thrust = 0.0
+    """`profile.thrust` when it is not set (ProfileConfig.thrust says what each moves)."""
     modes: dict[int, str] = {}
     """Flight modes (HEARTBEAT custom_mode -> name) in which the vehicle obeys; the first one is
     set when the vehicle is in none of them. Empty: no mode needed."""
@@ -78,6 +80,7 @@ class OutputProfile:
         self.throttle = PwmRange(cfg.throttle_pwm_min, cfg.throttle_pwm_trim, cfg.throttle_pwm_max)
         self.angle_rad: float | None = None  # the setpoint being held, None = released
         self.engaged = False  # thrust on (the vehicle is armed and ours)
+        self.cruise_thrust = self.default_thrust if cfg.thrust is None else cfg.thrust
         self._next_send = 0.0
 
     # ----------------------------------------------------------------- rudder
@@ -93,7 +96,7 @@ class OutputProfile:
     @property
     def thrust(self) -> float:
         """The forward thrust being commanded now, 0..1."""
-        return self.cfg.thrust if (self.engaged and self.commands_thrust) else 0.0
+        return self.cruise_thrust if (self.engaged and self.commands_thrust) else 0.0
 
     def command(self, angle_rad: float) -> None:
         """Hold this angle: send it now and keep re-sending it from `keepalive`."""
@@ -186,6 +189,7 @@ class ArduRoverProfile(RcOverrideProfile):
     dialect = "ardupilotmega"
     autopilot = "ArduRover"
     commands_thrust = True
+    default_thrust = 0.08
     modes = {0: "MANUAL"}
 
     def _outputs(self, angle_rad: float) -> dict[int, int]:
@@ -194,7 +198,7 @@ class ArduRoverProfile(RcOverrideProfile):
 
     def _channel_params(self) -> tuple[str, ...]:
         return tuple(f"RC{ch}_{what}" for ch in (self.cfg.rc_channel, self.cfg.throttle_channel)
-                     for what in ("MIN", "TRIM", "MAX", "REVERSED"))
+                     for what in ("MIN", "TRIM", "MAX", "REVERSED")) + (f"RC{self.cfg.throttle_channel}_DZ",)
 
     def parameter_names(self) -> tuple[str, ...]:
         return self._channel_params() + ARDUPILOT_GCS_PARAMS + ("RC_OVERRIDE_TIME", "FS_TIMEOUT", "FS_ACTION")
@@ -212,6 +216,14 @@ class ArduRoverProfile(RcOverrideProfile):
         self.steering = channel_range(c.rc_channel, self.steering, bool(_param(params, f"RC{c.rc_channel}_REVERSED", 0)))
         self.throttle = channel_range(c.throttle_channel, self.throttle,
                                       bool(_param(params, f"RC{c.throttle_channel}_REVERSED", 0)))
+        dead_zone = _param(params, f"RC{c.throttle_channel}_DZ", 0)
+        offset = abs(self.throttle.of(self.cruise_thrust) - self.throttle.trim)
+        if self.cruise_thrust > 0 and offset <= dead_zone:
+            # ArduRover reads such a throttle as zero: the boat never moves, and full port rudder
+            # at zero throttle is its stick-disarm gesture (ARMING_RUDDER)
+            raise ValueError(f"profile.thrust={self.cruise_thrust:g} is {offset} us from throttle trim, "
+                             f"inside its dead zone RC{c.throttle_channel}_DZ={dead_zone:g}: the boat "
+                             f"would not move; raise profile.thrust")
 
     def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
         override_s = _param(params, "RC_OVERRIDE_TIME", 3.0)
@@ -240,6 +252,7 @@ class ManualControlProfile(OutputProfile):
     dialect = "ardupilotmega"
     autopilot = "ArduSub"
     commands_thrust = True
+    default_thrust = 0.9
     modes = {19: "MANUAL", 0: "STABILIZE"}
 
     def _send(self, angle_rad: float) -> None:

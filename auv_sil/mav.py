@@ -95,6 +95,16 @@ def is_datagram_link(conn) -> bool:
     return isinstance(conn, mavutil.mavudp)
 
 
+CONSOLE_TEXT = "console_text"
+"""Key in read_messages' `unknown` counter: printable text between frames on a stream link
+(ArduPilot SITL prints its boot banner on the MAVLink port before it speaks MAVLink)."""
+
+
+def _is_text(msg) -> bool:
+    data = bytes(msg.get_msgbuf())
+    return bool(data) and all(32 <= b < 127 or b in (9, 10, 13) for b in data)
+
+
 def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[list, int, bool]:
     """Read one datagram (UDP) or what is waiting (stream links) and parse it.
 
@@ -104,7 +114,8 @@ def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[lis
 
     A frame whose message id the link's dialect does not know (UNKNOWN_<id>) is counted in
     `unknown` by id when given (a peer speaking a larger dialect: not an error), else as bad (for
-    a common.xml peer it is a corrupted frame: pymavlink returns it without a CRC check).
+    a common.xml peer it is a corrupted frame: pymavlink returns it without a CRC check). With
+    `unknown` given, printable text on a stream link is counted there too (CONSOLE_TEXT).
     """
     if not is_datagram_link(conn):
         msg = conn.recv_msg()
@@ -113,6 +124,9 @@ def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[lis
         kind = msg.get_type()
         if kind.startswith("UNKNOWN") and unknown is not None:
             unknown[kind] += 1
+            return [], 0, True
+        if kind == "BAD_DATA" and unknown is not None and _is_text(msg):
+            unknown[CONSOLE_TEXT] += 1
             return [], 0, True
         bad = kind == "BAD_DATA" or kind.startswith("UNKNOWN")
         return ([], 1, True) if bad else ([msg], 0, True)

@@ -6,6 +6,7 @@ continuous white noise, i.e. the 1-sigma growth of the quantity in one second (u
 """
 
 from dataclasses import dataclass
+from typing import Literal
 
 from auv_sil.config import require
 
@@ -57,6 +58,11 @@ class EstimatorConfig:
     """Initial yaw-rate uncertainty, 1 sigma, deg/s."""
     initial_current_std_m_s: float = 0.5
     """Initial ocean-current uncertainty per axis, 1 sigma, m/s."""
+    tuning: Literal["auto", "as_configured"] = "auto"
+    """auto: on our simulator the keys above as configured; on a real autopilot (ArduPilot, PX4)
+    the keys of AUTOPILOT_TUNING replaced by its values, because there the telemetry is the
+    autopilot's own filtered estimate and the vehicle may turn and accelerate far faster than a
+    REMUS (SITL's motorboat: yaw rates of 200 deg/s); as_configured: the keys above everywhere."""
 
     def __post_init__(self) -> None:
         for key in ("heading_noise_deg", "yaw_rate_noise_deg_s", "position_noise_m",
@@ -74,3 +80,21 @@ class EstimatorConfig:
                 f"must be in (0, 1], got {self.gate_probability}")
         require(self.reacquire_after >= 0, "reacquire_after",
                 f"must be >= 0, got {self.reacquire_after}")
+
+
+AUTOPILOT_TUNING = {
+    # Fitted on ArduRover motorboat and ArduSub SITL telemetry (README, "On a real ArduPilot
+    # vehicle"): with these, < 1 % of headings and fixes were gated, where the REMUS values
+    # gated 57 % of the boat's headings and 18 % of its fixes; a fix 20 m off is still rejected.
+    "heading_noise_deg": 2.0,  # the autopilot's attitude estimate in waves
+    "yaw_rate_noise_deg_s": 2.0,
+    "velocity_noise_m_s": 0.3,  # GLOBAL_POSITION_INT velocity, side slip included
+    "position_process_noise_m": 0.5,
+    "yaw_acceleration_noise_deg_s2": 300.0,  # a boat reverses 100 deg/s turns in a fraction of a second
+    "surge_acceleration_noise_m_s2": 2.0,
+    "current_process_noise_m_s": 0.05,  # tide and wind drift change with heading
+    # a fix the autopilot keeps reporting is its estimate (its own EKF moved, e.g. when it starts
+    # using GPS): follow it after 3 gated fixes, not 10 s later
+    "reacquire_after": 3,
+}
+"""Estimator keys for a real autopilot's telemetry (`tuning: auto`)."""

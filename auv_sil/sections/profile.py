@@ -28,13 +28,16 @@ class ProfileConfig:
     vehicle flips this once more)."""
     resend_hz: float = 10.0
     """Setpoints are re-sent at this rate (ArduPilot override lapses after 3 s; PX4 wants > 2 Hz)."""
-    thrust: float = 0.4
+    thrust: float | None = None
     """Constant forward thrust while steering, as a fraction of full forward (the paper's AUV runs
     at constant speed): ardupilot-rover throttle PWM = trim + thrust * (max - trim) on
     `throttle_channel`; ardusub MANUAL_CONTROL x = thrust * 1000. Neutral until armed, on release
-    and on every exit. Measured on ArduPilot SITL: 0.4 moves the motorboat at ~2 m/s and the sub
-    at ~0.6 m/s (README, "On a real ArduPilot vehicle"). Not used by sim and px4 (their vehicle
-    holds its own speed)."""
+    and on every exit. None: the profile's default, which moves ArduPilot's SITL vehicles at a
+    REMUS-like pace (measured, README "On a real ArduPilot vehicle"): ardupilot-rover 0.08 (the
+    motorboat at 1.4 m/s; 0.1: 2.0, 0.15: 3.0 m/s; 0.06 is inside RC3_DZ and does not move it),
+    ardusub 0.9 (1.05 m/s; 0.6: 0.8 m/s). Not used by sim and px4 (their vehicle holds its own
+    speed).
+    """
     throttle_channel: int = 3
     """Throttle RC channel (ArduPilot Rover: 3)."""
     throttle_pwm_min: int = 1100
@@ -53,4 +56,5 @@ class ProfileConfig:
         require(800 <= self.throttle_pwm_min <= self.throttle_pwm_trim < self.throttle_pwm_max <= 2200,
                 "throttle_pwm_trim", "need 800 <= throttle_pwm_min <= throttle_pwm_trim < throttle_pwm_max <= 2200")
         require(2 < self.resend_hz <= 50, "resend_hz", f"must be in (2, 50] Hz, got {self.resend_hz}")
-        require(0 <= self.thrust <= 1, "thrust", f"must be in [0, 1] (fraction of full forward), got {self.thrust}")
+        require(self.thrust is None or 0 <= self.thrust <= 1, "thrust",
+                f"must be in [0, 1] (fraction of full forward), got {self.thrust}")
