@@ -25,7 +25,7 @@ from typing import Any
 
 from auv_sil.mav import mavlink
 from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
-from autopilot_bridge.profiles import OutputProfile, gcs_sysid
+from autopilot_bridge.profiles import SAFE, UNSAFE, OutputProfile, gcs_sysid
 
 log = logging.getLogger("autopilot_bridge.autopilot")
 
@@ -87,12 +87,11 @@ def take_control(link: VehicleLink, profile: OutputProfile, readiness: Readiness
     deadline = started + timeout_s
     params = link.read_parameters(profile.parameter_names())
     check_parameters(link, profile, params)
-    safe, failsafe = profile.failsafe(params)
-    if not safe and not allow_unsafe_failsafe:
+    verdict, failsafe = profile.failsafe(params)
+    if verdict == UNSAFE and not allow_unsafe_failsafe:
         raise VehicleRefused(f"refusing to drive {profile.autopilot}: {failsafe}")
     if failsafe:
-        (log.info if safe and "no GCS failsafe" not in failsafe else log.warning)(
-            "if the learner dies: %s", failsafe)
+        (log.info if verdict == SAFE else log.warning)("if the learner dies: %s", failsafe)
     profile.neutral()
     set_mode(link, profile, deadline)
     arm_when_ready(link, profile, readiness, deadline, started)
@@ -159,7 +158,7 @@ def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readine
         missing = readiness.missing()
         if missing is None:
             since = time.monotonic()
-            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], on_message=None)
+            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
             if ack.result == mavlink.MAV_RESULT_ACCEPTED and _confirmed_armed(link, profile):
                 log.info("%s armed after %.0f s", profile.autopilot, time.monotonic() - started)
                 return

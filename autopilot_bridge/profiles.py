@@ -57,6 +57,9 @@ class PwmRange:
         return round(self.trim + value * span)
 
 
+SAFE, WARN, UNSAFE = "safe", "warn", "unsafe"
+
+
 class OutputProfile:
     """Base: scaling, reversal and re-sending of the rudder; subclasses build the messages.
 
@@ -133,9 +136,11 @@ class OutputProfile:
     def adopt(self, params: dict[str, float]) -> None:
         """Take the vehicle's own ranges from its parameters (missing ones: the config's)."""
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
-        """(vehicle left safe?, what the vehicle does when the learner dies), from its parameters."""
-        return True, ""
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
+        """(verdict, what the vehicle does when the learner dies), from its parameters; the verdict
+        is SAFE (it stops or holds), WARN (it falls back to something outside our control) or
+        UNSAFE (it keeps going on the learner's last command)."""
+        return SAFE, ""
 
     def _send(self, angle_rad: float) -> None:
         raise NotImplementedError
@@ -225,7 +230,7 @@ class ArduRoverProfile(RcOverrideProfile):
                              f"inside its dead zone RC{c.throttle_channel}_DZ={dead_zone:g}: the boat "
                              f"would not move; raise profile.thrust")
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
         override_s = _param(params, "RC_OVERRIDE_TIME", 3.0)
         gcs = int(_param(params, "FS_GCS_ENABLE", 0))
         action = int(_param(params, "FS_ACTION", 2))
@@ -233,14 +238,14 @@ class ArduRoverProfile(RcOverrideProfile):
         actions = {0: "nothing", 1: "RTL", 2: "Hold", 3: "SmartRTL or RTL", 4: "SmartRTL or Hold",
                    5: "Terminate", 6: "Loiter or Hold"}
         if gcs and action:
-            return True, (f"ArduRover switches to {actions.get(action, f'FS_ACTION {action}')} "
+            return SAFE, (f"ArduRover switches to {actions.get(action, f'FS_ACTION {action}')} "
                           f"{timeout:g} s after the learner's last heartbeat (FS_GCS_ENABLE={gcs})")
         if override_s > 0:
-            return True, (f"ArduRover keeps the learner's last throttle and rudder for RC_OVERRIDE_TIME="
+            return WARN, (f"ArduRover keeps the learner's last throttle and rudder for RC_OVERRIDE_TIME="
                           f"{override_s:g} s, then takes them from its RC receiver: no GCS failsafe "
                           f"(FS_GCS_ENABLE={gcs}); set FS_GCS_ENABLE=1 to Hold {timeout:g} s after the "
                           f"learner is gone")
-        return False, (f"ArduRover would keep the learner's last throttle and rudder for ever: "
+        return UNSAFE, (f"ArduRover would keep the learner's last throttle and rudder for ever: "
                        f"RC_OVERRIDE_TIME={override_s:g} (overrides never lapse) and FS_GCS_ENABLE={gcs}; "
                        f"set FS_GCS_ENABLE=1 or RC_OVERRIDE_TIME=3 on the vehicle, or accept it with "
                        f"--set safety.allow_unsafe_failsafe=true")
@@ -266,19 +271,19 @@ class ManualControlProfile(OutputProfile):
     def parameter_names(self) -> tuple[str, ...]:
         return ARDUPILOT_GCS_PARAMS + ("FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
         pilot = int(_param(params, "FS_PILOT_INPUT", 2))
         pilot_s = _param(params, "FS_PILOT_TIMEOUT", 3.0)
         gcs = int(_param(params, "FS_GCS_ENABLE", 2))
         gcs_s = _param(params, "FS_GCS_TIMEOUT", 5.0)
         gcs_actions = {2: "disarms", 3: "holds depth/position", 4: "surfaces"}
         if pilot == 2:
-            return True, (f"ArduSub disarms {pilot_s:g} s after the learner's last MANUAL_CONTROL "
+            return SAFE, (f"ArduSub disarms {pilot_s:g} s after the learner's last MANUAL_CONTROL "
                           f"(FS_PILOT_INPUT=2)")
         if gcs in gcs_actions:
-            return True, (f"ArduSub {gcs_actions[gcs]} {gcs_s:g} s after the learner's last heartbeat "
+            return SAFE, (f"ArduSub {gcs_actions[gcs]} {gcs_s:g} s after the learner's last heartbeat "
                           f"(FS_GCS_ENABLE={gcs})")
-        return False, (f"ArduSub would keep going on the learner's last MANUAL_CONTROL: FS_PILOT_INPUT="
+        return UNSAFE, (f"ArduSub would keep going on the learner's last MANUAL_CONTROL: FS_PILOT_INPUT="
                        f"{pilot} and FS_GCS_ENABLE={gcs} neither disarm nor stop it; set FS_PILOT_INPUT=2 "
                        f"on the vehicle, or accept it with --set safety.allow_unsafe_failsafe=true")
 

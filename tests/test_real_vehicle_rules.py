@@ -17,7 +17,7 @@ from auv_sil.config import load_config
 from auv_sil.mav import connect, read_messages
 from auv_sil.sections.estimator import AUTOPILOT_TUNING
 from autopilot_bridge.estimator import NavigationEKF
-from autopilot_bridge.profiles import ArduRoverProfile, ManualControlProfile, PwmRange
+from autopilot_bridge.profiles import SAFE, UNSAFE, WARN, ArduRoverProfile, ManualControlProfile, PwmRange
 from tests.conftest import free_udp_port
 
 ROVER_PARM = {"RC1_MIN": 1000, "RC1_TRIM": 1500, "RC1_MAX": 2000, "RC1_REVERSED": 0,
@@ -74,25 +74,25 @@ def test_a_thrust_inside_the_throttle_dead_zone_is_refused_naming_it():
         profile.adopt(ROVER_PARM)
 
 
-@pytest.mark.parametrize("params,safe,words", [
-    ({"FS_GCS_ENABLE": 1, "FS_ACTION": 2}, True, "Hold"),
-    ({"FS_GCS_ENABLE": 0, "RC_OVERRIDE_TIME": 3}, True, "no GCS failsafe"),
-    ({"FS_GCS_ENABLE": 0, "RC_OVERRIDE_TIME": -1}, False, "RC_OVERRIDE_TIME=-1"),
+@pytest.mark.parametrize("params,verdict,words", [
+    ({"FS_GCS_ENABLE": 1, "FS_ACTION": 2}, SAFE, "Hold"),
+    ({"FS_GCS_ENABLE": 0, "RC_OVERRIDE_TIME": 3}, WARN, "no GCS failsafe"),
+    ({"FS_GCS_ENABLE": 0, "RC_OVERRIDE_TIME": -1}, UNSAFE, "RC_OVERRIDE_TIME=-1"),
 ])
-def test_what_the_rover_does_when_the_learner_dies_is_read_from_its_parameters(params, safe, words):
+def test_what_the_rover_does_when_the_learner_dies_is_read_from_its_parameters(params, verdict, words):
     profile, _ = rover()
-    is_safe, text = profile.failsafe({**ROVER_PARM, **params})
-    assert is_safe == safe and words in text, text
+    found, text = profile.failsafe({**ROVER_PARM, **params})
+    assert found == verdict and words in text, text
 
 
-@pytest.mark.parametrize("params,safe", [
-    ({"FS_PILOT_INPUT": 2}, True), ({"FS_PILOT_INPUT": 0, "FS_GCS_ENABLE": 2}, True),
-    ({"FS_PILOT_INPUT": 1, "FS_GCS_ENABLE": 0}, False),
+@pytest.mark.parametrize("params,verdict", [
+    ({"FS_PILOT_INPUT": 2}, SAFE), ({"FS_PILOT_INPUT": 0, "FS_GCS_ENABLE": 2}, SAFE),
+    ({"FS_PILOT_INPUT": 1, "FS_GCS_ENABLE": 0}, UNSAFE),
 ])
-def test_what_the_sub_does_when_the_learner_dies_is_read_from_its_parameters(params, safe):
+def test_what_the_sub_does_when_the_learner_dies_is_read_from_its_parameters(params, verdict):
     link = Sent()
     profile = ManualControlProfile(load_config(None, ["profile.name=ardusub"]).profile, link)
-    assert profile.failsafe(params)[0] == safe
+    assert profile.failsafe(params)[0] == verdict
     profile.engage()
     profile.command(0.0)
     assert link.messages[-1].x == 900 and link.messages[-1].z == 500  # forward thrust, neutral heave
