@@ -137,6 +137,37 @@ def run_learn(args: argparse.Namespace) -> dict[str, Any]:
     return learner.run(args.episodes)
 
 
+def _convert_checkpoint_parser(sub: Any) -> None:
+    p = sub.add_parser("convert-checkpoint",
+                       help="rewrite an old full-pickle learner checkpoint as data (you choose to trust OLD)")
+    _common(p)
+    p.add_argument("old", metavar="OLD", help="old-format checkpoint.pt")
+    p.add_argument("new", metavar="NEW", help="where to write it (may be OLD itself; no other existing file)")
+    p.set_defaults(run=run_convert_checkpoint)
+
+
+def run_convert_checkpoint(args: argparse.Namespace) -> dict[str, Any]:
+    """The config decides the network the checkpoint must fit: --config, else the config.yaml
+    of the run directory OLD sits in."""
+    from pathlib import Path
+
+    from learner.checkpoint import CheckpointError, convert
+    from learner.training import new_agent
+
+    old, new = Path(args.old), Path(args.new)
+    if new.exists() and not (old.exists() and new.samefile(old)):
+        raise BadInput(f"{new}: exists already (only OLD itself may be overwritten)")
+    beside = old.parent / "config.yaml"
+    config = load_config(args.config or (str(beside) if beside.is_file() else None), args.overrides)
+    logging.getLogger("auv_sil").warning(
+        "%s: reading an old-format checkpoint, a Python pickle, because you asked to; only tensors and "
+        "numpy arrays are allowed in it, anything else is refused", old)
+    try:
+        return convert(old, new, config, new_agent(config))
+    except CheckpointError as err:
+        raise BadInput(str(err)) from None
+
+
 def _station_parser(sub: Any) -> None:
     p = sub.add_parser("station", help="the trainer's ground station: human console or simulated trainer")
     _common(p)
@@ -359,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     _up_parser(sub)
     _experiment_parser(sub)
     _keygen_parser(sub)
+    _convert_checkpoint_parser(sub)
     _station_parser(sub)
     _netem_parser(sub)
     _replay_parser(sub)

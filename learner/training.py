@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import logging
 import math
-import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -26,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
@@ -35,6 +33,8 @@ from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
 from autopilot_bridge.features import state_dim
+from learner import checkpoint as checkpoints
+from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
 from learner.dqn import DQNAgent
 from learner.station_link import StationLink
@@ -49,30 +49,13 @@ EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at e
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps"]
 
 
-class CheckpointError(Exception):
-    """A checkpoint that cannot be used (corrupted, or from another configuration)."""
+def new_agent(config: Any) -> DQNAgent:
+    """The untrained agent the config describes (what a checkpoint for it must fit)."""
+    return DQNAgent(config.agent, state_dim(config.path.task, config.guidance.extended_state))
 
 
 def run_name(config: Any) -> str:
     return f"{config.path.task}__{config.agent.kind}__{config.agent.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write atomically: a crash leaves the previous checkpoint intact."""
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    with open(tmp, "rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    try:
-        return torch.load(path, weights_only=False)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no checkpoint") from None
-    except Exception as err:  # torch raises many kinds on garbage
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from None
 
 
 @dataclass
@@ -93,7 +76,7 @@ class Learner:
         self.config = config
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
-        self.agent = DQNAgent(config.agent, state_dim(config.path.task, config.guidance.extended_state))
+        self.agent = new_agent(config)
         self.credit = HumanCredit.from_config(config.agent)
         self.start_rng = np.random.default_rng(config.episode.seed)
         self.episode = 0
@@ -102,7 +85,7 @@ class Learner:
         self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
         if resume:
-            self._restore(load_checkpoint(run_dir / CHECKPOINT))
+            self._restore(checkpoints.read(run_dir / CHECKPOINT, self.agent, kind=config.agent.kind))
         else:
             dump_config(config, run_dir / "config.yaml")
         self.bridge = Bridge(config, master, str(run_dir / "learner.tlog"))
@@ -123,24 +106,14 @@ class Learner:
 
     # ----------------------------------------------------------------- checkpoints
     def checkpoint(self) -> None:
-        save_checkpoint(self.run_dir / CHECKPOINT, {
-            "format": "auv-sil-learner-1", "episode": self.episode,
-            "agent": self.agent.state_dict(), "credit": self.credit.state_dict(),
-            "start_rng": self.start_rng.bit_generator.state,
-            "state_dim": self.agent.state_dim, "kind": self.config.agent.kind})
+        checkpoints.write(self.run_dir / CHECKPOINT, checkpoints.snapshot(
+            self.config, self.episode, self.agent, self.credit, self.start_rng))
         log.info("checkpoint written after episode %d", self.episode)
         self.recorder.log_event(f"checkpoint after episode {self.episode}")
 
     def _restore(self, payload: dict[str, Any]) -> None:
-        if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
-            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: not an auv-sil learner checkpoint")
-        if payload["state_dim"] != self.agent.state_dim or payload["kind"] != self.config.agent.kind:
-            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: made for agent {payload['kind']} with "
-                                  f"state dim {payload['state_dim']}, not this config")
-        try:
-            self.agent.load_state_dict(payload["agent"])
-        except (KeyError, ValueError, RuntimeError) as err:
-            raise CheckpointError(f"{self.run_dir / CHECKPOINT}: incompatible agent state: {err}") from None
+        """Apply a checkpoint that checkpoints.read validated against this agent."""
+        self.agent.load_state_dict(payload["agent"])
         self.credit.load_state_dict(payload["credit"])
         self.start_rng.bit_generator.state = payload["start_rng"]
         self.episode = payload["episode"]
@@ -389,11 +362,8 @@ def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, 
 
 def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
     """Greedy episodes of a saved agent from the fixed evaluation starts; no learning."""
-    payload = load_checkpoint(checkpoint_path)
-    if not isinstance(payload, dict) or payload.get("format") != "auv-sil-learner-1":
-        raise CheckpointError(f"{checkpoint_path}: not an auv-sil learner checkpoint")
-    agent = DQNAgent(config.agent, payload["state_dim"])
-    agent.load_state_dict(payload["agent"])
+    agent = new_agent(config)
+    agent.load_state_dict(checkpoints.read(checkpoint_path, agent)["agent"])
     bridge = Bridge(config, master)
     results = []
     try:
