@@ -54,7 +54,7 @@ def _sim_overrides(args: argparse.Namespace) -> list[str]:
     if args.seed is not None:
         extra.append(f"sim.seed={args.seed}")
     if args.tlog is not None:
-        extra.append(f"sim.tlog='{args.tlog}'")
+        extra.append(f"sim.tlog={json.dumps(args.tlog)}")  # a YAML string whatever the path holds (quotes too)
     return extra
 
 
@@ -157,6 +157,8 @@ def run_convert_checkpoint(args: argparse.Namespace) -> dict[str, Any]:
     old, new = Path(args.old), Path(args.new)
     if new.exists() and not (old.exists() and new.samefile(old)):
         raise BadInput(f"{new}: exists already (only OLD itself may be overwritten)")
+    if not new.parent.is_dir():
+        raise BadInput(f"{new}: no directory {new.parent} to write it in")
     beside = old.parent / "config.yaml"
     config = load_config(args.config or (str(beside) if beside.is_file() else None), args.overrides)
     logging.getLogger("auv_sil").warning(

@@ -596,12 +596,10 @@ def part_cost(args) -> dict:
 # --------------------------------------------------------------------------- step-cpu
 def worker_bridge(args) -> int:
     """--worker bridge: in_process_cost of the recorded run in --data, with this process's CODE."""
-    import pickle
-
-    data = pickle.loads(Path(args.data).read_bytes())
-    steps_data = data["steps"]
+    data = json.loads(Path(args.data).read_text())  # JSON, not a pickle: reading --data runs no code
+    steps_data = [[bytes.fromhex(frame) for frame in step] for step in data["steps"]]
     pre, steps_data = steps_data[0] + steps_data[1], steps_data[1:]
-    run = {"overrides": data["overrides"], "begins": data["begins"]}
+    run = {"overrides": data["overrides"], "begins": {int(k): tuple(pose) for k, pose in data["begins"].items()}}
     print(json.dumps({"code": str(CODE), **in_process_cost(steps_data, pre, run, args.repeats)}))
     return 0
 
@@ -628,14 +626,14 @@ def _paired(new: list[float], base: list[float]) -> dict:
 
 
 def step_cpu_bridge(args, trees: dict[str, Path]) -> dict:
-    import pickle
     import tempfile
 
     print("step-cpu: recording a lockstep run ...", file=sys.stderr, flush=True)
     run = closed_loop_run("line", args.cost_steps, keep_all_steps=args.cost_steps + 1)
-    with tempfile.NamedTemporaryFile(suffix=".pickle", delete=False) as f:
-        pickle.dump({"steps": run["recorder"].all, "overrides": run["overrides"],
-                     "begins": run["begins"]}, f)
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+        json.dump({"steps": [[frame.hex() for frame in step] for step in run["recorder"].all],
+                   "overrides": run["overrides"],
+                   "begins": {str(k): [float(x) for x in pose] for k, pose in run["begins"].items()}}, f)
         data = f.name
     per: dict[str, list[dict]] = {name: [] for name in trees}
     try:

@@ -32,7 +32,9 @@ from __future__ import annotations
 import copy
 import io
 import os
+import pickle
 import pickletools
+import re
 import stat
 import warnings
 import zipfile
@@ -57,9 +59,11 @@ MAX_COUNT = 1 << 63  # counters and transition ids are int64 in the replay buffe
 MAX_RNG_INT = 1 << 128  # PCG64's state and increment are 128-bit
 MAX_CONFIG_CHARS = 1 << 20
 
-# What torch.save's pickle of our payload names (protocol 2: GLOBAL opcodes), and nothing else.
+# What torch.save's pickle of tensors names (protocol 2: GLOBAL opcodes), and nothing else. Every
+# dense storage type is allowed here so that a tensor of the wrong dtype is refused as that.
 TENSOR_GLOBALS = frozenset({"torch._utils._rebuild_tensor_v2", "collections.OrderedDict",
-                            "torch.FloatStorage", "torch.LongStorage"})
+                            *(f"torch.{kind}Storage" for kind in ("Float", "Double", "Half", "BFloat16", "Long",
+                                                                  "Int", "Short", "Char", "Byte", "Bool"))})
 # An old full-pickle checkpoint also holds numpy arrays: convert-checkpoint allows these as well.
 NUMPY_GLOBALS = frozenset({"numpy.core.multiarray._reconstruct", "numpy._core.multiarray._reconstruct", "_codecs.encode",
                            "numpy.ndarray", "numpy.dtype"})
@@ -222,9 +226,17 @@ def _torch_load(path: Path, data: bytes, extra_globals: Iterable[Any] = ()) -> A
         with warnings.catch_warnings(), torch.serialization.safe_globals(list(extra_globals)):
             warnings.simplefilter("ignore")  # a refusal is one line, not a warning too
             return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as err:  # weights_only refuses with UnpicklingError; garbage raises anything
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint ({first})") from None
+    except pickle.UnpicklingError as err:  # weights_only's refusal: keep its reason, not its advice
+        reason = re.search(r"WeightsUnpickler error:\s*(.+?)\s*(\n\n|$)", str(err), re.DOTALL)
+        raise CheckpointError(f"{path}: not an auv-sil checkpoint (torch's data-only reader refused it: "
+                              f"{_one_line(reason.group(1) if reason else str(err))})") from None
+    except Exception as err:  # garbage that got this far raises anything
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_one_line(str(err)) or type(err).__name__})") from None
+
+
+def _one_line(text: str) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= 160 else text[:157] + "..."
 
 
 # ------------------------------------------------------------------------------------ validation
@@ -292,7 +304,7 @@ class Equal:
 
     def check(self, value: Any, where: str) -> None:
         if type(value) is not type(self.value) or value != self.value:
-            raise Invalid(f"{where}: {value!r}, this config needs {self.value!r}")
+            raise Invalid(f"{where}: {_brief(value)}, this config needs {self.value!r}")
 
 
 @dataclass(frozen=True)
@@ -355,6 +367,8 @@ class ListOf:
 
 
 def _brief(value: Any) -> str:
+    if type(value) is int and value.bit_length() > 64:  # repr of a huge int is slow, then refused
+        return f"an int of {value.bit_length()} bits"
     text = repr(value) if isinstance(value, (int, float, str, type(None))) else type(value).__name__
     return text if len(text) <= 40 else text[:37] + "..."
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import time
 import pytest
 
 from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, mavlink
-from conftest import REPO, command, wait_for
+from conftest import REPO, command, free_udp_port, wait_for
 
 STREAMS = ["ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW",
            "SYS_STATUS", "SYSTEM_TIME", "SIM_STATE"]
@@ -207,3 +208,15 @@ def test_sim_tlog_is_readable_by_mavlogdump(sim_factory, tmp_path):
                           str(sim.tlog)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "HEARTBEAT" in out.stdout and "ATTITUDE" in out.stdout
+
+
+def test_a_tlog_path_with_quotes_and_colons_is_taken_as_it_is(tmp_path):
+    """--tlog reaches the config as a string whatever it holds (it used to be pasted into YAML
+    between single quotes, so a quote in the path broke the command)."""
+    tlog = tmp_path / "it's \"here\": now.tlog"
+    done = subprocess.run([sys.executable, "-m", "auv_sil", "sim", "--config", str(REPO / "configs" / "line.yaml"),
+                           "--speed", "20", "--max-steps", "20", "--out", f"udpout:127.0.0.1:{free_udp_port()}",
+                           "--tlog", str(tlog)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads(done.stdout.strip().splitlines()[-1])["tlog"] == str(tlog)
+    assert tlog.stat().st_size > 0
