@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from auv_sil.config import load_config
-from conftest import CONFIGS, free_udp_port
+from conftest import free_udp_port
 from learner import checkpoint
 from learner.credit import HumanCredit
 from learner.training import new_agent
