@@ -24,15 +24,29 @@ they know (their events) under their own role.
 Entities, timelines, units
 --------------------------
 The 2D scene lives under `world/`, in metres, x = east and y = -north, so that north is up in
-rerun's 2D view (whose y axis points down): `world/path` (static LineStrips2D),
-`world/auv/truth` (Points2D, from SIM_STATE), `world/auv/estimate` (Points2D, the EKF or the
-vehicle's own position report) with `world/auv/estimate/uncertainty` (the position covariance
-as a LineStrips2D ellipse at `recording.uncertainty_sigma`), `world/auv/heading` (Arrows2D),
+rerun's 2D view (whose y axis points down): `world/path` (static LineStrips2D), `world/grid`
+(static, every `recording_layout.GRID_M`), `world/auv/truth` (Points2D, from SIM_STATE),
+`world/auv/estimate` (Points2D, the EKF or the vehicle's own position report) with
+`world/auv/estimate/uncertainty` (the position covariance as a LineStrips2D ellipse at
+`recording.uncertainty_sigma`), `world/auv/heading` (Arrows2D), `world/auv/hull` (the vehicle
+drawn as a pointed outline `VEHICLE_DRAWN_M` long at its pose: the truth when known, else the
+estimate), `world/follow` (Transform3D: a frame at the vehicle, the origin of the follow view),
 `world/los/S`, `world/los/P` (Points2D), `world/los/d` (the segment from the vehicle to P) and
-`world/los/sight` (vehicle to S), `world/human_reward` (a marker per human reward).
+`world/los/sight` (vehicle to S).
+
+Only the current episode is drawn bright, as latest-at data (what the viewer shows at the time
+cursor without any blueprint): `world/track/truth` and `world/track/estimate` (this episode's
+track, a LineStrips2D re-sent every `TRACK_EVERY` points, thinned to at most `TRACK_POINTS`
+points) and `world/human_reward` (the markers, coloured by sign, without labels, of the human
+rewards credited in this episode over the last `recording.human_reward_window_s`: one Points2D
+batch per change). At an episode's end its track goes to `world/earlier_tracks` (one faded
+polyline per episode, logged at the end) and both are cleared (`Clear`).
 Time series under `plots/` (Scalars): d, cross_track, truth_cross_track (m), course_error,
 rudder (deg: degrees at the display edge), env_reward, epsilon, loss, human_reward, and per
-episode tracking_error (mean |d|, m) and episode_return. Text under `events/<role>` (TextLog).
+episode tracking_error (mean |d|, m) and episode_return. Text under `events/<role>` (TextLog:
+episode starts and ends, warnings, link and safety events) and, apart so they do not bury
+those, one line per credited human reward under `credits/<role>`. The layout is
+auv_sil/recording_layout.py.
 
 Timelines: `sim_time` (duration: the vehicle's clock, seconds since it booted, the same clock
 the MAVLink messages and the station's reward stamps carry), `step` (sequence: the learner's
@@ -44,8 +58,8 @@ Bounded memory
 Nothing grows in this process. Per-step rows wait in a small buffer of at most
 `recording.batch_steps` steps (and at most `recording.flush_tick_s`) and go out with
 `send_columns`, ~20x cheaper per row than `log`; the SDK's batcher then writes them to the file
-or the viewer. Tracks are drawn by the viewer from the per-step points (the blueprint's visible
-time range of `recording.trail_s`), not by re-sending growing polylines. A Recorder with no
+or the viewer. The current episode's track is held thinned to at most `TRACK_POINTS` points
+(every other point dropped when full), the markers to the last `human_reward_window_s`. A Recorder with no
 sink (no save path, no viewer) is disabled, because a stream without a sink would buffer
 everything in memory. A viewer spawned here (`spawn=True`, `spawn_viewer`) gets
 `memory_limit=recording.viewer_memory_limit`, at which it drops the oldest data, and its gRPC
@@ -73,14 +87,14 @@ import numpy as np
 # warnings. Must be set before rerun is imported; a RUST_LOG of the user's wins.
 os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
 import rerun as rr  # noqa: E402
-import rerun.blueprint as rrb
+
+from auv_sil.recording_layout import EARLIER_TRACKS, GRID_M, default_blueprint  # noqa: E402
 
 log = logging.getLogger("auv_sil.recording")
 
 SCENE_ROLES = ("learner", "follow", "replay")
 """Roles that own the scene (path, styles, blueprint) unless told otherwise."""
 
-TRAIL_ENTITIES = ("/world/auv/truth", "/world/auv/estimate")
 PLOTS = {  # entity under plots/ -> (legend name, colour)
     "d": ("d (m)", (230, 80, 60)),
     "cross_track": ("cross-track, estimate (m)", (70, 130, 230)),
@@ -91,13 +105,25 @@ PLOTS = {  # entity under plots/ -> (legend name, colour)
     "epsilon": ("epsilon", (120, 120, 120)),
     "loss": ("TD loss", (200, 60, 140)),
     "episode_return": ("episode return", (60, 160, 160)),
+    "tracking_error": ("tracking error, mean |d| per episode (m)", (230, 80, 60)),
+    "rudder_pwm": ("steering servo (us)", (150, 80, 200)),
+    "heading": ("heading (deg)", (70, 130, 230)),
 }
+PER_EPISODE = ("tracking_error", "episode_return")
+"""Series with one value per episode: drawn as dots joined by lines."""
 COLORS = {
     "path": (160, 160, 160), "truth": (60, 180, 90), "estimate": (70, 130, 230),
     "uncertainty": (70, 130, 230, 140), "heading": (70, 130, 230), "S": (255, 160, 0),
     "P": (240, 220, 40), "d": (230, 80, 60), "sight": (255, 160, 0, 120),
-    "good": (40, 200, 80), "bad": (230, 50, 50),
+    "good": (40, 200, 80), "bad": (230, 50, 50), "hull": (255, 255, 255),
+    "earlier": (45, 95, 60), "track": (90, 235, 120), "grid": (55, 55, 55), "grid_major": (85, 85, 85),
 }
+VEHICLE_DRAWN_M = 5.0
+"""Length of the vehicle outline in the scene, m (longer than a small AUV, to be seen)."""
+TRACK_POINTS = 256
+"""The current episode's track is thinned to at most about this many points."""
+TRACK_EVERY = 10
+"""Re-send the current episode's track every this many new points."""
 LEVELS = {"CRITICAL": rr.TextLogLevel.CRITICAL, "ERROR": rr.TextLogLevel.ERROR,
           "WARN": rr.TextLogLevel.WARN, "WARNING": rr.TextLogLevel.WARN,
           "INFO": rr.TextLogLevel.INFO, "DEBUG": rr.TextLogLevel.DEBUG,
@@ -128,20 +154,25 @@ def part_path(directory: str | Path, role: str) -> Path:
 
 
 def merge_parts(parts: Iterable[str | Path], out: str | Path) -> Path:
-    """Merge the parts of one recording into one .rrd (what `rerun rrd merge` does)."""
-    from rerun.chunk import LazyChunkStream, RrdReader
+    """Merge the parts of one recording into one .rrd, blueprint included: rerun's own `rerun rrd
+    merge` (the rerun CLI of this venv), after checking that the parts are one recording."""
+    import subprocess
+    import sys
 
+    from rerun.chunk import RrdReader
+
+    parts = [str(p) for p in parts]
+    if not parts:
+        raise ValueError("no parts to merge")
     with warnings.catch_warnings():  # parts have no footer by default: read whole, as intended
         warnings.filterwarnings("ignore", message="RRD file has no footer")
-        readers = [RrdReader(p) for p in parts]
-    if not readers:
-        raise ValueError("no parts to merge")
-    stores = {(s.application_id, s.recording_id) for r in readers for s in r.recordings()}
+        stores = {(s.application_id, s.recording_id) for p in parts for s in RrdReader(p).recordings()}
     if len(stores) != 1:
         raise ValueError(f"parts belong to {len(stores)} recordings, not one: {sorted(stores)}")
-    application_id, recording_id = stores.pop()
-    LazyChunkStream.merge(*(r.stream() for r in readers)).write_rrd(
-        out, application_id=application_id, recording_id=recording_id)
+    done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", *parts, "-o", str(out)],
+                          capture_output=True, text=True, env={**os.environ, "RUST_LOG": "warn"})
+    if done.returncode != 0:
+        raise RuntimeError(f"rerun rrd merge into {out} failed: {done.stderr.strip()[-500:]}")
     return Path(out)
 
 
@@ -157,8 +188,10 @@ def spawn_viewer(cfg: Any, url: str | None = None, stream: rr.RecordingStream | 
     return url
 
 
-MARKER_RADIUS = 1.2
+MARKER_RADIUS = 0.8
 """Radius of a human-reward marker in the 2D scene, m."""
+MAX_MARKERS = 40
+"""At most this many human-reward markers are shown at once (the newest)."""
 
 
 def scene_xy(north: float, east: float) -> list[float]:
@@ -185,51 +218,6 @@ def ellipse_points(north: float, east: float, covariance: Sequence[Sequence[floa
         u, v = a * math.cos(t), b * math.sin(t)
         points.append(scene_xy(north + u * ca - v * sa, east + u * sa + v * ca))
     return points
-
-
-def default_blueprint(cfg: Any, control_period_s: float = 0.1) -> rrb.Blueprint:
-    """The 2D scene with track trails, the time series and the event log."""
-    if cfg.trail_s > 0:
-        trail = rrb.VisibleTimeRanges([
-            rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-cfg.trail_s),
-                                 end=rrb.TimeRangeBoundary.cursor_relative()),
-            rrb.VisibleTimeRange("step", start=rrb.TimeRangeBoundary.cursor_relative(
-                seq=-max(1, round(cfg.trail_s / control_period_s))), end=rrb.TimeRangeBoundary.cursor_relative()),
-        ])
-    else:
-        trail = rrb.VisibleTimeRanges([
-            rrb.VisibleTimeRange(name, start=rrb.TimeRangeBoundary.infinite(),
-                                 end=rrb.TimeRangeBoundary.cursor_relative())
-            for name in ("sim_time", "step", "episode")])
-    every_event = rrb.VisibleTimeRanges([
-        rrb.VisibleTimeRange(name, start=rrb.TimeRangeBoundary.infinite(),
-                             end=rrb.TimeRangeBoundary.cursor_relative())
-        for name in ("sim_time", "step", "episode")])
-    overrides: dict[str, Any] = {entity: trail for entity in TRAIL_ENTITIES}
-    overrides["/world/human_reward"] = every_event
-
-    def series(name: str, *entities: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin="/plots",
-                                  contents=[f"$origin/{e}" for e in entities])
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial2DView(name="scene (north up, m)", origin="/world", overrides=overrides),
-                rrb.TextLogView(name="events", origin="/events"),
-                row_shares=[3, 1],
-            ),
-            rrb.Vertical(
-                series("cross-track", "d", "cross_track", "truth_cross_track"),
-                series("course and rudder", "course_error", "rudder"),
-                series("reward", "env_reward", "human_reward"),
-                series("learning", "epsilon", "loss"),
-                series("per episode", "tracking_error", "episode_return"),
-            ),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(timeline="sim_time"),
-    )
 
 
 TIMELINES = {"sim_time": "duration", "step": "sequence", "episode": "sequence", "wall_time": "timestamp"}
@@ -291,17 +279,53 @@ class _Columns:
                 lengths = {len(v) for v in values}  # equal lengths: one array, converted at once
                 strips = np.asarray(values, dtype=np.float32) if len(lengths) == 1 else values
                 columns = rr.LineStrips2D.columns(strips=strips)
-            elif kind == "marker":  # (position, color, label)
+            elif kind == "markers":  # a batch of (position, color) per row, possibly empty
+                flat = [marker for batch in values for marker in batch]
                 columns = rr.Points2D.columns(
-                    positions=np.asarray([v[0] for v in values], dtype=np.float32),
-                    colors=[v[1] for v in values], labels=[v[2] for v in values],
-                    radii=np.full(len(values), MARKER_RADIUS, dtype=np.float32))
+                    positions=np.asarray([m[0] for m in flat], dtype=np.float32).reshape(-1, 2),
+                    colors=np.asarray([m[1] for m in flat], dtype=np.uint8).reshape(-1, 3),
+                    radii=np.full(len(flat), MARKER_RADIUS, dtype=np.float32),
+                ).partition([len(batch) for batch in values])
+            elif kind == "translation":  # (x, y) of a frame
+                xy = np.asarray(values, dtype=np.float32)
+                columns = rr.Transform3D.columns(translation=np.c_[xy, np.zeros(len(xy), dtype=np.float32)])
             elif kind == "text":  # (text, level)
                 columns = rr.TextLog.columns(text=[v[0] for v in values], level=[v[1] for v in values])
             else:  # arrow: (origin, vector)
                 pairs = np.asarray(values, dtype=np.float32)
                 columns = rr.Arrows2D.columns(origins=pairs[:, 0], vectors=pairs[:, 1])
             stream.send_columns(entity, indexes=indexes, columns=columns)
+
+
+class _Track:
+    """This episode's track as one polyline of at most ~TRACK_POINTS points: every point until
+    full, then every other one dropped and only every second new one kept (so memory stays
+    bounded however long the episode), plus always the newest point."""
+
+    def __init__(self) -> None:
+        self.points: list[list[float]] = []
+        self.stride, self.seen, self.last = 1, 0, None
+
+    def add(self, xy: list[float]) -> bool:
+        """Add a point; True when the polyline is due to be re-sent."""
+        if self.seen % self.stride == 0:
+            self.points.append(xy)
+            if len(self.points) > TRACK_POINTS:
+                self.points, self.stride = self.points[::2], self.stride * 2
+        self.seen += 1
+        self.last = xy
+        return self.seen % TRACK_EVERY == 0
+
+    def strip(self) -> list[list[float]]:
+        return self.points + ([self.last] if self.points and self.last is not self.points[-1] else [])
+
+
+def hull_outline(north: float, east: float, heading: float, length_m: float = VEHICLE_DRAWN_M) -> list[list[float]]:
+    """A closed, pointed outline of the vehicle at (north, east), bow towards `heading` (rad
+    from north, clockwise), in scene coordinates."""
+    body = [(0.5, 0.0), (0.1, 0.2), (-0.5, 0.18), (-0.5, -0.18), (0.1, -0.2), (0.5, 0.0)]  # (fwd, stbd) / length
+    c, s = math.cos(heading), math.sin(heading)
+    return [scene_xy(north + length_m * (f * c - r * s), east + length_m * (f * s + r * c)) for f, r in body]
 
 
 class Recorder:
@@ -323,6 +347,9 @@ class Recorder:
         self._now: dict[str, float | int] = {}
         self._styled = False
         self._columns = _Columns(cfg.batch_steps, cfg.flush_tick_s)
+        self._tracks: dict[str, _Track] = {}  # "truth" / "estimate" -> this episode's track
+        self._track_episode: int | None = None
+        self._markers: list[tuple[float, list[float], tuple[int, int, int]]] = []  # (sim time, xy, colour)
 
     # ------------------------------------------------------------------ lifecycle
     @classmethod
@@ -353,7 +380,7 @@ class Recorder:
         stream = rr.RecordingStream(
             cfg.application_id, recording_id=rid, send_properties=owns_scene,
             batcher_config=rr.ChunkBatcherConfig(flush_tick=cfg.flush_tick_s))
-        blueprint = default_blueprint(cfg, control_period_s) if owns_scene else None
+        blueprint = default_blueprint(cfg, control_period_s, replay=role == "replay") if owns_scene else None
         sinks: list[Any] = []
         path = None
         if save_path is not None:
@@ -365,6 +392,10 @@ class Recorder:
                 spawn_viewer(cfg, url, stream)
             sinks.append(rr.GrpcSink(url))
         stream.set_sinks(*sinks, default_blueprint=blueprint)
+        if blueprint is not None and url is not None:
+            # A viewer shows the default blueprint only while it has no other layout for the app;
+            # the simulator's stream may have given it rerun's automatic one first: replace it.
+            stream.send_blueprint(blueprint, make_active=True, make_default=True)
         recorder = cls(stream, cfg, role, rid, path)
         if owns_scene:
             if name:
@@ -458,33 +489,61 @@ class Recorder:
             return
         points = path.sample(samples) if hasattr(path, "sample") else list(path)
         self.stream.log("world/path", rr.LineStrips2D([[scene_xy(n, e) for n, e in points]],
-                                                      colors=[COLORS["path"]], radii=[0.3]), static=True)
+                                                      colors=[COLORS["path"]], radii=[0.3], draw_order=3), static=True)
+        self.log_grid([n for n, _ in points], [e for _, e in points])
+
+    def log_grid(self, norths: Sequence[float], easts: Sequence[float], margin_m: float = 30.0) -> None:
+        """A static grid every GRID_M (brighter every 5th line) over these points plus a margin,
+        so the scene has a scale and the vehicle is not at its edge."""
+        if self.stream is None or not norths:
+            return
+
+        def span(values: Sequence[float]) -> np.ndarray:
+            low = math.floor((min(values) - margin_m) / GRID_M) * GRID_M
+            high = math.ceil((max(values) + margin_m) / GRID_M) * GRID_M
+            return np.arange(low, high + GRID_M / 2, GRID_M)
+
+        ns, es = span(norths), span(easts)
+        strips, colors = [], []
+        for n in ns:
+            strips.append([scene_xy(n, es[0]), scene_xy(n, es[-1])])
+            colors.append(COLORS["grid_major"] if round(n / GRID_M) % 5 == 0 else COLORS["grid"])
+        for e in es:
+            strips.append([scene_xy(ns[0], e), scene_xy(ns[-1], e)])
+            colors.append(COLORS["grid_major"] if round(e / GRID_M) % 5 == 0 else COLORS["grid"])
+        self.stream.log("world/grid", rr.LineStrips2D(strips, colors=colors, radii=[-0.5], draw_order=0), static=True)
 
     def _log_styles(self) -> None:
         stream = self.stream
         for entity, (label, color) in PLOTS.items():
             stream.log(f"plots/{entity}", rr.SeriesLines(names=label, colors=[color], widths=1.5), static=True)
+            if entity in PER_EPISODE:  # a dot per episode on the line (one series: the same name)
+                stream.log(f"plots/{entity}", rr.SeriesPoints(names=label, colors=[color], markers="circle",
+                                                              marker_sizes=3.0), static=True)
         stream.log("plots/human_reward", rr.SeriesPoints(names="human reward", colors=[COLORS["good"]],
                                                           markers="diamond", marker_sizes=4.0), static=True)
-        stream.log("plots/tracking_error", rr.SeriesLines(
-            names="tracking error, mean |d| per episode (m)", colors=[(230, 80, 60)], widths=2.0), static=True)
-        stream.log("plots/tracking_error", rr.SeriesPoints(colors=[(230, 80, 60)], markers="circle",
-                                                            marker_sizes=3.0), static=True)
 
     def _log_scene_styles(self) -> None:
         """Colours, sizes and labels of the scene entities, once and static: each step then
         sends only positions."""
         self._styled = True
         stream, c = self.stream, COLORS
+        # draw_order: higher is on top; the vehicle over everything, markers and old tracks under.
         static = [
-            ("world/auv/truth", rr.Points2D.from_fields(colors=[c["truth"]], radii=[0.5])),
-            ("world/auv/estimate", rr.Points2D.from_fields(colors=[c["estimate"]], radii=[0.5])),
-            ("world/auv/estimate/uncertainty", rr.LineStrips2D.from_fields(colors=[c["uncertainty"]], radii=[0.15])),
-            ("world/auv/heading", rr.Arrows2D.from_fields(colors=[c["heading"]], radii=[0.25])),
-            ("world/los/P", rr.Points2D.from_fields(colors=[c["P"]], radii=[0.6], labels=["P"])),
-            ("world/los/S", rr.Points2D.from_fields(colors=[c["S"]], radii=[0.6], labels=["S"])),
-            ("world/los/d", rr.LineStrips2D.from_fields(colors=[c["d"]], radii=[0.15])),
-            ("world/los/sight", rr.LineStrips2D.from_fields(colors=[c["sight"]], radii=[0.1])),
+            ("world/auv/truth", rr.Points2D.from_fields(colors=[c["truth"]], radii=[0.5], draw_order=8)),
+            ("world/auv/estimate", rr.Points2D.from_fields(colors=[c["estimate"]], radii=[0.5], draw_order=8)),
+            ("world/auv/estimate/uncertainty", rr.LineStrips2D.from_fields(colors=[c["uncertainty"]], radii=[0.15],
+                                                                           draw_order=15)),
+            ("world/auv/heading", rr.Arrows2D.from_fields(colors=[c["heading"]], radii=[0.25], draw_order=16)),
+            ("world/los/P", rr.Points2D.from_fields(colors=[c["P"]], radii=[0.6], labels=["P"], draw_order=18)),
+            ("world/los/S", rr.Points2D.from_fields(colors=[c["S"]], radii=[0.6], labels=["S"], draw_order=18)),
+            ("world/los/d", rr.LineStrips2D.from_fields(colors=[c["d"]], radii=[0.15], draw_order=17)),
+            ("world/los/sight", rr.LineStrips2D.from_fields(colors=[c["sight"]], radii=[0.1], draw_order=17)),
+            ("world/auv/hull", rr.LineStrips2D.from_fields(colors=[c["hull"]], radii=[-2.0], draw_order=30)),  # ui points
+            ("world/track/truth", rr.LineStrips2D.from_fields(colors=[c["track"]], radii=[-2.0], draw_order=10)),
+            ("world/track/estimate", rr.LineStrips2D.from_fields(colors=[c["estimate"]], radii=[-1.0], draw_order=11)),
+            (EARLIER_TRACKS, rr.LineStrips2D.from_fields(colors=[c["earlier"]], radii=[-0.75], draw_order=2)),
+            ("world/human_reward", rr.Points2D.from_fields(draw_order=5)),
         ]
         for entity, style in static:
             stream.log(entity, style, static=True)
@@ -495,7 +554,9 @@ class Recorder:
             return
         if not self._styled:
             self._log_scene_styles()
-        self._add("world/auv/truth", "point", scene_xy(north, east))
+        here = scene_xy(north, east)
+        self._add("world/auv/truth", "point", here)
+        self._extend_track("truth", here)
 
     def log_estimate(self, north: float, east: float, heading: float | None = None,
                      covariance: Sequence[Sequence[float]] | None = None) -> None:
@@ -507,6 +568,7 @@ class Recorder:
             self._log_scene_styles()
         here = scene_xy(north, east)
         self._add("world/auv/estimate", "point", here)
+        self._extend_track("estimate", here)
         if heading is not None and math.isfinite(heading):
             self.log_heading(north, east, heading)
         if covariance is not None:
@@ -521,6 +583,45 @@ class Recorder:
         length = self.cfg.heading_arrow_m
         self._add("world/auv/heading", "arrow",
                   (scene_xy(north, east), [length * math.sin(heading), -length * math.cos(heading)]))
+
+    def log_vehicle(self, north: float, east: float, heading: float) -> None:
+        """The vehicle's outline at its pose (heading in rad from north) and the follow view's
+        frame (`world/follow`) at its position."""
+        if self.stream is None or not all(math.isfinite(v) for v in (north, east, heading)):
+            return
+        if not self._styled:
+            self._log_scene_styles()
+        self._add("world/auv/hull", "strip", hull_outline(north, east, heading))
+        self._add("world/follow", "translation", scene_xy(north, east))
+
+    # ------------------------------------------------------------------ episodes in the scene
+    def _extend_track(self, which: str, xy: list[float]) -> None:
+        episode = self._now.get("episode")
+        if episode != self._track_episode:
+            self._end_episode_scene()
+            self._track_episode = episode
+        track = self._tracks.setdefault(which, _Track())
+        if track.add(xy):
+            self._add(f"world/track/{which}", "strip", track.strip())
+        if self._markers and self._markers[0][0] < self._now.get("sim_time", 0.0) - self.cfg.human_reward_window_s - 1.0:
+            self._send_markers()  # the oldest marker left the window (trimmed at most about once a second)
+
+    def _send_markers(self) -> None:
+        oldest = self._now.get("sim_time", 0.0) - self.cfg.human_reward_window_s
+        self._markers = [m for m in self._markers[-MAX_MARKERS:] if m[0] >= oldest]
+        self._add("world/human_reward", "markers", [(xy, color) for _, xy, color in self._markers])
+
+    def _end_episode_scene(self) -> None:
+        """The episode's track becomes a faded line among the earlier ones; its track and
+        markers are cleared (at the current time)."""
+        track = self._tracks.get("truth") or self._tracks.get("estimate")
+        if track is not None and len(track.strip()) >= 2:
+            self._add(EARLIER_TRACKS, "strip", track.strip())
+        if self._tracks or self._markers:
+            self._columns.send(self.stream)  # rows before the clear get the earlier row ids
+            for entity in ("world/track", "world/human_reward"):
+                self.stream.log(entity, rr.Clear(recursive=True))
+        self._tracks, self._markers, self._track_episode = {}, [], None
 
     def log_los(self, north: float, east: float, point: Sequence[float], target: Sequence[float]) -> None:
         """P, S (each (north, east)), the d segment (vehicle -> P) and the sight line (-> S)."""
@@ -561,25 +662,30 @@ class Recorder:
         if step % cfg.scene_every == 0:
             est = obs.estimate
             self.log_estimate(est.north, est.east, est.heading, est.position_covariance)
+            pose = est
             if obs.truth is not None:
                 self.log_truth(obs.truth.north, obs.truth.east)
+                pose = obs.truth
+            self.log_vehicle(pose.north, pose.east, pose.heading)
             self.log_los(est.north, est.east, obs.point, obs.target)
 
     def log_human_reward(self, value: float, time_s: float | None = None, *, step: int | None = None,
                          episode: int | None = None, position: Sequence[float] | None = None,
                          note: str = "") -> None:
-        """A human reward: a sample of `plots/human_reward` and a text line at the vehicle time it
-        judges (`time_s`), and a marker in the scene at `position` (north, east) when given."""
+        """A human reward: a sample of `plots/human_reward` and a line under `credits/<role>` at
+        the vehicle time it judges (`time_s`), and a marker in the scene at `position` (north,
+        east) when given, shown from now (when it is credited) for `human_reward_window_s`."""
         if self.stream is None:
             return
         now = {**self._now, **self._stamps(time_s, step, episode)}  # the judged moment, batched like a step
         self._add("plots/human_reward", "scalar", float(value), now)
         if position is not None:
             color = COLORS["good"] if value > 0 else COLORS["bad"]
-            self._add("world/human_reward", "marker", (scene_xy(*position), color, f"{value:+.1f}"), now)
+            self._markers.append((self._now.get("sim_time", 0.0), scene_xy(*position), color))
+            self._send_markers()
         when = f" at t={time_s:.1f}s" if time_s is not None else ""
-        self._add(self._events, "text", (f"human reward {value:+.2f}{when}" + (f": {note}" if note else ""),
-                                         "INFO"), now)
+        self._add(f"credits/{self.role}", "text", (f"human reward {value:+.2f}{when}" + (f": {note}" if note else ""),
+                                                    "INFO"), now)
 
     def log_episode_end(self, episode: int, mean_abs_d: float, *, env_return: float | None = None,
                         steps: int | None = None, termination: str = "", step: int | None = None,
@@ -590,6 +696,7 @@ class Recorder:
         if stream is None:
             return
         self.set_time(time_s, step, episode)
+        self._end_episode_scene()
         if math.isfinite(mean_abs_d):
             stream.log("plots/tracking_error", rr.Scalars(float(mean_abs_d)))
         if env_return is not None and math.isfinite(env_return):

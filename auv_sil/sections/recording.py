@@ -47,9 +47,18 @@ class RecordingConfig:
     """Log the 2D scene (world/...) every this many control steps (1: every step)."""
     plots_every: int = 1
     """Log the per-step time series (plots/...) every this many control steps."""
-    trail_s: float = 120.0
-    """The 2D view shows the true and estimated track this far behind the time cursor (seconds of
-    sim time; a blueprint visible-time range, nothing is kept in the process). 0: all of it."""
+    trail_s: float = 15.0
+    """The 2D views show the per-step dots of the true and estimated position this far behind
+    the time cursor (seconds of sim time; a blueprint visible-time range). 0: all of them. The
+    current episode's whole track is drawn as a line anyway (auv_sil/recording.py)."""
+    human_reward_window_s: float = 10.0
+    """A human reward's marker stays in the scene this long after it is credited (seconds of sim
+    time), and never past the end of its episode."""
+    follow_view_m: float = 60.0
+    """Width of the 2D view that follows the vehicle, m."""
+    plot_window_s: float = 60.0
+    """The per-step plots show this much sim time before the time cursor, s (the per-episode
+    ones show the whole run)."""
     uncertainty_sigma: float = 2.0
     """Draw the estimate's position uncertainty ellipse at this many standard deviations."""
     heading_arrow_m: float = 5.0
@@ -88,6 +97,9 @@ class RecordingConfig:
         for key in ("scene_every", "plots_every"):
             require(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
         require(math.isfinite(self.trail_s) and self.trail_s >= 0, "trail_s", f"must be >= 0 s, got {self.trail_s}")
+        for key in ("human_reward_window_s", "follow_view_m", "plot_window_s"):
+            value = getattr(self, key)
+            require(math.isfinite(value) and value > 0, key, f"must be > 0, got {value}")
         require(math.isfinite(self.uncertainty_sigma) and 0 < self.uncertainty_sigma <= 10,
                 "uncertainty_sigma", f"must be in (0, 10], got {self.uncertainty_sigma}")
         require(math.isfinite(self.heading_arrow_m) and self.heading_arrow_m > 0, "heading_arrow_m",
