@@ -11,12 +11,15 @@ live recorder writes (auv_sil.recording), so a replay and a live run look alike 
   HOME_POSITION, else the origin of the run's config (when one is used), else the first fix; a
   vehicle without GLOBAL_POSITION_INT gives LOCAL_POSITION_NED as it is. Truth
   (`world/auv/truth`) from SIM_STATE when present (simulators only). Heading
-  (`world/auv/heading`, `plots/heading`) from ATTITUDE; rudder (`plots/rudder_pwm`, and
-  `plots/rudder` in degrees through the config's PWM range and rudder limit) from
-  SERVO_OUTPUT_RAW. STATUSTEXT and arming changes -> `events/replay`.
+  (`world/auv/heading`, `plots/heading`, and the vehicle outline `world/auv/hull`) from ATTITUDE;
+  rudder (`plots/rudder_pwm`, and `plots/rudder` in degrees) from SERVO_OUTPUT_RAW of the
+  steering output (`Steering`: our simulator's servo and PWM range, or for another autopilot's
+  profile, e.g. ArduPilot Rover's SERVO1, the profile's channel, PWM range and full deflection).
+  STATUSTEXT and arming changes -> `events/replay`.
 * the path (`world/path`), and with it d, the LOS points P and S, course error and the
-  cross-track error, when a config is given (`path_config`) or the tlog's directory holds a run's
-  `config.yaml`.
+  cross-track error, when a config is given (`path_config`), the tlog's directory holds a run's
+  `config.yaml`, or `--set path.<key>=...` says which path.
+* the layout (auv_sil/recording_layout.py) opens at the end of the log.
 * timelines: `sim_time` = the vehicle's time_boot_ms (continued across a reboot), `wall_time` =
   the tlog's receive time, `episode` counted from accepted SIM_RESETs, `step` from SIM_STEP acks
   (lockstep runs of our simulator).
@@ -27,6 +30,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -176,7 +180,8 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
             raise
         log.warning("%s: not a usable run config; replaying without the path", config_file)
         config_file, config = None, load_config(None, overrides)
-    path = make_path(config.path) if config_file else None
+    path_set = any(o.split("=", 1)[0].strip().startswith("path.") for o in overrides)
+    path = make_path(config.path) if config_file or path_set else None
     guidance = LosGuidance.from_config(config.guidance) if path else None
     scan = _Scan(tlog, system)
     vehicle = scan.system
@@ -207,8 +212,7 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
     if path is not None:
         recorder.log_path(path)
 
-    sim, limit_deg = config.sim, config.vehicle.rudder_limit_deg
-    servo_field = f"servo{sim.rudder_servo}_raw"
+    steering = Steering.of(config)
     clock = _Clock()
     counts: collections.Counter[str] = collections.Counter()
     episode, last_reset_id, pending_reset_id = 0, None, None
@@ -257,6 +261,7 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
                 recorder.log_scalar("heading", math.degrees(yaw))
                 if position is not None:
                     recorder.log_heading(*position, yaw)
+                    recorder.log_vehicle(*position, yaw)
             counts["attitude"] += 1
         elif kind == scan.position_type:
             t = clock.at_boot_ms(msg.time_boot_ms)
@@ -298,11 +303,11 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
                 recorder.log_scalar("truth_cross_track", path.nearest_point(north, east).signed_distance)
             counts["truth"] += 1
         elif kind == "SERVO_OUTPUT_RAW":
-            pwm = getattr(msg, servo_field, 0)
-            if pwm and pwm != 65535:
+            pwm = steering.pwm_of(msg)
+            if pwm is not None:
                 recorder.set_time(clock.now, wall_time_s=wall)
                 recorder.log_scalar("rudder_pwm", pwm)
-                recorder.log_scalar("rudder", _pwm_to_normalised(pwm, sim) * limit_deg)
+                recorder.log_scalar("rudder", steering.degrees(pwm))
                 counts["servo"] += 1
         elif kind == "HEARTBEAT":
             now_armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -341,9 +346,38 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
     }
 
 
-def _pwm_to_normalised(pwm: int, sim: Any) -> float:
-    """-1..1 of a steering PWM about trim (clamped), the simulator's and ArduPilot's convention."""
-    pwm = max(sim.pwm_min, min(sim.pwm_max, pwm))
-    if pwm >= sim.pwm_trim:
-        return (pwm - sim.pwm_trim) / (sim.pwm_max - sim.pwm_trim)
-    return (pwm - sim.pwm_trim) / (sim.pwm_trim - sim.pwm_min)
+@dataclass(frozen=True)
+class Steering:
+    """Which servo output steers and how its PWM maps to a rudder angle: our simulator's
+    (`sim.rudder_servo`, `sim.pwm_*`, +-`vehicle.rudder_limit_deg`), or for another autopilot the
+    profile's (servo `profile.rc_channel`, as ArduPilot Rover's SERVO1 follows RC1 steering,
+    `profile.pwm_*`, +-`profile.full_deflection_deg`, `profile.reversed`)."""
+
+    servo: int
+    pwm_min: int
+    pwm_trim: int
+    pwm_max: int
+    full_deg: float
+    sign: float = 1.0
+
+    @classmethod
+    def of(cls, config: Any) -> "Steering":
+        if config.profile.name == "sim":
+            sim = config.sim
+            return cls(sim.rudder_servo, sim.pwm_min, sim.pwm_trim, sim.pwm_max, config.vehicle.rudder_limit_deg)
+        p = config.profile
+        return cls(p.rc_channel, p.pwm_min, p.pwm_trim, p.pwm_max, p.full_deflection_deg, -1.0 if p.reversed else 1.0)
+
+    def pwm_of(self, msg: Any) -> int | None:
+        """The steering PWM of a SERVO_OUTPUT_RAW (servos 9-16 are its MAVLink 2 extension), or
+        None when that output is unused or the message is another port's."""
+        if getattr(msg, "port", 0) != 0:
+            return None
+        pwm = getattr(msg, f"servo{self.servo}_raw", 0)
+        return pwm if pwm and pwm != 65535 else None
+
+    def degrees(self, pwm: int) -> float:
+        """The rudder angle of a PWM about trim (clamped), deg."""
+        pwm = max(self.pwm_min, min(self.pwm_max, pwm))
+        span = (self.pwm_max - self.pwm_trim) if pwm >= self.pwm_trim else (self.pwm_trim - self.pwm_min)
+        return self.sign * (pwm - self.pwm_trim) / span * self.full_deg

@@ -123,15 +123,90 @@ def test_recorder_writes_the_scene_series_and_events_on_three_timelines(tmp_path
     (reward,) = temporal(rows, "/plots/human_reward")
     assert reward["Scalars:scalars"] == [0.8]
     assert reward["sim_time"] == round(51.1 * 1e9) and reward["step"] == 111
-    (marker,) = temporal(rows, "/world/human_reward")
-    assert marker["Points2D:positions"][0] == pytest.approx([4.9, -16.5])
+    marker = temporal(rows, "/world/human_reward")[0]
+    assert marker["Points2D:positions"] == [pytest.approx([4.9, -16.5])] and "Points2D:labels" not in marker
     texts = [r["TextLog:text"][0] for r in temporal(rows, "/events/learner")]
-    assert any("human reward +0.80" in t for t in texts) and "geofence close" in texts
+    assert "geofence close" in texts and not any("human reward" in t for t in texts)  # credits apart
+    (credit,) = [r["TextLog:text"][0] for r in temporal(rows, "/credits/learner")]
+    assert credit.startswith("human reward +0.80")
     assert any(t.startswith("episode 3 ended (path_end)") for t in texts)
     warn = [r for r in temporal(rows, "/events/learner") if r["TextLog:text"][0] == "geofence close"][0]
     assert warn["TextLog:level"] == ["WARN"] and warn["step"] == 129  # stamped with the current step
     (error,) = temporal(rows, "/plots/tracking_error")
     assert error["Scalars:scalars"] == [4.5] and error["episode"] == 3
+
+
+def blueprint_views(path: Path) -> dict[str, tuple[str, list[str]]]:
+    """The layout stored in an .rrd: view name -> (origin, contents queries)."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    names, queries = {}, {}
+    for chunk in reader.stream(store=store):
+        batch = chunk.to_record_batch()
+        view = "/".join(chunk.entity_path.split("/")[:3])
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            names[view] = (batch.column("ViewBlueprint:display_name").to_pylist()[0][0],
+                           batch.column("ViewBlueprint:space_origin").to_pylist()[0][0])
+        if "ViewContents:query" in batch.schema.names:
+            queries[view] = batch.column("ViewContents:query").to_pylist()[0]
+    return {name: (origin, queries.get(view, [])) for view, (name, origin) in names.items()}
+
+
+def test_scene_keeps_only_the_current_episode_bright_and_scopes_human_reward_markers(tmp_path):
+    config = load_config(CONFIGS / "line.yaml", ["recording.human_reward_window_s=2"])
+    out = tmp_path / "run.rrd"
+    rec = Recorder.open(config.recording, "rid-scope", "learner", save_path=out)
+    rec.log_path(make_path(config.path))
+    ends = {}
+    for episode in (1, 2):
+        for i in range(60):  # 6 s of vehicle time per episode, a human reward every other step
+            t = 100.0 * episode + 0.1 * i
+            rec.log_step(1000 * episode + i, episode, t, observation(i), 0.0, -0.1, 0.5, 0.01)
+            if i % 2:
+                rec.log_human_reward(0.8 if i % 4 == 1 else -0.5, t, step=i, episode=episode, position=(1.5 * i, 6.0))
+        rec.log_episode_end(episode, 3.0, env_return=-10.0)
+        ends[episode] = round((100.0 * episode + 5.9) * 1e9)
+    rec.close()
+    rows = read_rrd(out)
+
+    markers = temporal(rows, "/world/human_reward")
+    batches = [r for r in markers if "Points2D:positions" in r]
+    clears = [r for r in markers if "Clear:is_recursive" in r]
+    assert sorted(r["sim_time"] for r in clears) == [ends[1], ends[2]]  # cleared at each episode's end
+    # A batch holds this episode's markers of the last 2 s (+1 s until trimmed): 10-15 at 5 per s,
+    # never the whole run's 60.
+    assert max(len(r["Points2D:positions"]) for r in batches) <= 15
+    assert all(len(r["Points2D:positions"]) <= 5 for r in batches if r["sim_time"] < round(101.0 * 1e9))
+    assert all("Points2D:labels" not in r for r in markers)
+    for r in batches:  # every marker shown lies on this episode's track (north 1.5 m per step)
+        assert r["episode"] in (1, 2) and all(y <= 0 for _, y in r["Points2D:positions"])
+    # This episode's track is one polyline, re-sent as it grows, cleared at the end; each ended
+    # episode leaves one faded polyline of its whole track.
+    track = [r for r in temporal(rows, "/world/track/truth") if "LineStrips2D:strips" in r]
+    assert track and all(r["episode"] in (1, 2) for r in track)
+    assert len(track[-1]["LineStrips2D:strips"][0]) >= 60 - 10
+    earlier = temporal(rows, "/world/earlier_tracks")
+    assert [r["sim_time"] for r in earlier] == [ends[1], ends[2]]
+    assert all(len(r["LineStrips2D:strips"][0]) == 60 for r in earlier)
+    assert sorted(r["sim_time"] for r in temporal(rows, "/world/track") if "Clear:is_recursive" in r) == [ends[1], ends[2]]
+    # The vehicle outline at every step, and the follow view's frame with it.
+    assert len(temporal(rows, "/world/auv/hull")) == 120 and len(temporal(rows, "/world/follow")) == 120
+    hull = temporal(rows, "/world/auv/hull")[5]["LineStrips2D:strips"][0]
+    assert math.dist(hull[0], hull[-1]) < 1e-6 and max(math.dist(a, b) for a in hull for b in hull) > 4.0
+
+
+def test_layout_has_one_unit_per_plot_and_a_view_following_the_vehicle(tmp_path):
+    with Recorder.open(load_config(None).recording, "rid-layout", "learner", save_path=tmp_path / "r.rrd") as rec:
+        rec.log_event("up")
+    views = blueprint_views(tmp_path / "r.rrd")
+    plots = {name: [q.split("/")[-1] for q in queries] for name, (origin, queries) in views.items() if origin == "/plots"}
+    together = {frozenset(entities) for entities in plots.values()}
+    for a, b in [("epsilon", "loss"), ("episode_return", "tracking_error"), ("env_reward", "d"), ("d", "rudder")]:
+        assert not any({a, b} <= group for group in together), f"{a} and {b} share a plot: {plots}"
+    assert {"epsilon"} in together and {"loss"} in together and {"tracking_error"} in together
+    assert not any("cross_track" in group for group in together)  # the estimate's d, not a copy under it
+    origins = {origin for origin, _ in views.values()}
+    assert {"/world", "/world/follow", "/events", "/credits"} <= origins
 
 
 def test_three_processes_write_parts_of_one_recording(tmp_path):
@@ -152,6 +227,8 @@ def test_three_processes_write_parts_of_one_recording(tmp_path):
     merged = merge_parts(parts, tmp_path / "run.rrd")
     (store,) = RrdReader(merged).recordings()
     assert store.recording_id == rid
+    assert len(RrdReader(merged).blueprints()) == 1  # the layout travels with the merged file
+    assert "following the vehicle (grid 10 m)" in blueprint_views(merged)
     rows = read_rrd(merged)
     assert {e for e in rows if e.startswith("/events/")} == {"/events/learner", "/events/sim", "/events/station"}
     # A recording id in the config wins, so separately started processes join one recording.
@@ -296,3 +373,55 @@ def test_replay_refuses_a_file_that_is_not_a_telemetry_log(tmp_path):
     assert done.returncode == 2, (done.stdout, done.stderr[-2000:])
     assert "notes.tlog" in done.stderr and "no MAVLink messages" in done.stderr
     assert not junk.with_suffix(".rrd").exists()
+
+
+def write_rover_tlog(path: Path, seconds: float = 30.0) -> list[int]:
+    """A tlog as MAVProxy records an ArduPilot Rover steering to and fro: HEARTBEAT, ATTITUDE,
+    GLOBAL_POSITION_INT and SERVO_OUTPUT_RAW (servo1 = steering, 1107..1893 us) from system 1,
+    each frame behind its 8-byte big-endian receive time in microseconds. Returns the PWMs."""
+    import struct
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    lat0, lon0, pwms = 47.3977419, 8.5455938, []
+    with open(path, "wb") as f:
+        for i in range(int(seconds * 10)):
+            t = 0.1 * i
+            north, east = 1.5 * t, 8.0 * math.sin(t / 10)
+            pwm = round(1500 + 393 * math.sin(t))
+            pwms.append(pwm)
+            messages = [
+                mavlink.MAVLink_attitude_message(int(t * 1000), 0.0, 0.0, math.atan2(0.8 * math.cos(t / 10), 1.5), 0, 0, 0),
+                mavlink.MAVLink_global_position_int_message(
+                    int(t * 1000), round((lat0 + north / 111_320) * 1e7),
+                    round((lon0 + east / (111_320 * math.cos(math.radians(lat0)))) * 1e7), 0, 0, 150, 0, 0, 0),
+                mavlink.MAVLink_servo_output_raw_message(int(t * 1e6), 0, pwm, 0, 1500, 0, 0, 0, 0, 0),
+            ]
+            if i % 10 == 0:
+                messages.insert(0, mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            for msg in messages:
+                f.write(struct.pack(">Q", int((1.8e9 + t) * 1e6)) + msg.pack(mav))
+    return pwms
+
+
+def test_replay_maps_the_steering_servo_to_the_rudder_through_the_profile(tmp_path):
+    tlog = tmp_path / "rover.tlog"
+    pwms = write_rover_tlog(tlog)
+    summary = replay(tlog, "--set", "profile.name=ardupilot-rover", "--set", "path.task=line")
+    assert summary["servo"] == len(pwms) and summary["path"] == "line"  # --set path.* gives a path
+    rows = read_rrd(tlog.with_suffix(".rrd"))
+    pwm = [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/rudder_pwm")]
+    rudder = [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/rudder")]
+    assert (min(pwm), max(pwm)) == (1107, 1893)
+    # profile: trim 1500, 1100..1900 us = -+20 deg: 1107 us -> -19.65 deg, 1893 us -> +19.65 deg
+    assert min(rudder) == pytest.approx(-19.65, abs=0.01) and max(rudder) == pytest.approx(19.65, abs=0.01)
+    assert all(abs(r - (p - 1500) / 400 * 20) < 1e-3 for p, r in zip(pwm, rudder))
+    assert len(temporal(rows, "/plots/d")) == len(pwms)  # cross-track along the configured line
+    assert len(temporal(rows, "/world/auv/hull")) >= len(pwms) - 1  # the vehicle, at every attitude
+    assert "steering servo (us)" in blueprint_views(tlog.with_suffix(".rrd"))
+    reversed_servo = replay(tlog, "--save", str(tmp_path / "rev.rrd"), "--set", "profile.name=ardupilot-rover",
+                            "--set", "profile.reversed=true")
+    assert reversed_servo["path"] is None
+    flipped = [r["Scalars:scalars"][0] for r in temporal(read_rrd(tmp_path / "rev.rrd"), "/plots/rudder")]
+    assert flipped == pytest.approx([-r for r in rudder], abs=1e-4)
