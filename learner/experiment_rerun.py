@@ -8,6 +8,8 @@ Entities, per task:
   (DQNE and DQNHE, as in the paper);
 - `<task>/trajectories/<agent>/episode_<k>` (static): the first seed's track at the paper's
   episodes, over `<task>/trajectories/path`.
+The layout (`layout`): per task a row of the two curves (mean and 95 % band per agent; each seed
+is in the entity tree) and the trajectories; timeline `episode`.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from auv_sil.recording import recording_id_for, scene_xy
 from learner.experiment import (AGENTS, Plan, curve_band, first_seed_jobs, learning_curves, run_path,
@@ -24,12 +27,29 @@ from learner.experiment import (AGENTS, Plan, curve_band, first_seed_jobs, learn
 SERIES = (("tracking_error", "mean_abs_d_m", AGENTS), ("cumulative_reward", "env_return", ("dqne", "dqnhe")))
 
 
+def layout(tasks: list[str]) -> rrb.Blueprint:
+    """Per task, a row: tracking error and cumulative reward per episode (every agent's mean and
+    95 % band; the seeds are in the entity tree, hidden), and the trajectories over the path."""
+    def curves(task: str, name: str, title: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(name=f"{task}: {title}", origin=f"/{task}/{name}",
+                                  contents=["$origin/*/mean", "$origin/*/ci95_low", "$origin/*/ci95_high"],
+                                  plot_legend=rrb.PlotLegend(rrb.components.Corner2D.RightTop))
+
+    rows = [rrb.Horizontal(curves(task, "tracking_error", "mean |d| per episode (m)"),
+                           curves(task, "cumulative_reward", "return per episode"),
+                           rrb.Spatial2DView(name=f"{task}: trajectories (north up, m)", origin=f"/{task}/trajectories"))
+            for task in tasks]
+    return rrb.Blueprint(rrb.Vertical(*rows), rrb.TimePanel(timeline="episode", state="collapsed"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+
+
 def record_figures(plan: Plan) -> Path:
-    """Write `<out>/experiment.rrd`; returns its path."""
+    """Write `<out>/experiment.rrd` (with its layout); returns its path."""
     out = plan.out / "experiment.rrd"
+    tasks = sorted({j.task for j in plan.jobs if not j.label})
     stream = rr.RecordingStream("auv-sil-experiment", recording_id=recording_id_for(plan.out.resolve()))
-    stream.save(str(out))
-    for task in sorted({j.task for j in plan.jobs if not j.label}):
+    stream.save(str(out), default_blueprint=layout(tasks))
+    for task in tasks:
         for name, column, agents in SERIES:
             for agent in agents:
                 curves = learning_curves(plan, task, agent, column)

@@ -51,6 +51,7 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
     assert "| line | los-pid (baseline) |" in (out / "summary.md").read_text()
+    assert len(RrdReader(out / "experiment.rrd").blueprints()) == 1  # it opens in its layout
     entities = {chunk.entity_path: chunk.num_rows for chunk in RrdReader(out / "experiment.rrd").stream()}
     for task in ("line", "sinusoid"):
         for agent in ("dqne", "dqnh", "dqnhe"):
