@@ -109,7 +109,10 @@ def settled_screenshot(client, every_s: float = 4.0, timeout_s: float = 600.0) -
     deadline, last = time.monotonic() + timeout_s, None
     while time.monotonic() < deadline:
         time.sleep(every_s)
-        png = client.take_screenshot()
+        try:
+            png = client.take_screenshot()
+        except TimeoutError:  # busy loading: it answers within 15 s or not at all
+            continue
         if png == last:
             return png
         last = png
