@@ -7,7 +7,7 @@ vehicle's own words, its STATUSTEXT):
    RC ranges, RC_OVERRIDE_TIME, MAV_GCS_SYSID, failsafes) and use them: the PWM mapping from the
    vehicle's own ranges; a refusal when the vehicle ignores our system id; a loud warning, or a
    refusal unless `safety.allow_unsafe_failsafe`, when losing the learner would leave it moving.
-2. Put it in a mode the profile needs (Rover MANUAL; Sub MANUAL or STABILIZE), confirmed by its
+2. Put it in the mode the profile needs (Rover MANUAL; Sub STABILIZE), confirmed by its
    heartbeat.
 3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, its own EKF
    using an absolute position (EKF_STATUS_REPORT; ArduSub arms before it uses GPS, and its
@@ -123,9 +123,9 @@ def check_parameters(link: VehicleLink, profile: OutputProfile, params: dict[str
 
 def set_mode(link: VehicleLink, profile: OutputProfile, deadline: float) -> None:
     """Put the vehicle in a mode the profile needs, confirmed by its heartbeat."""
-    if not profile.modes or link.vehicle_mode in profile.modes:
+    if profile.mode is None or link.vehicle_mode == profile.mode[0]:
         return
-    mode, name = next(iter(profile.modes.items()))
+    mode, name = profile.mode
     log.info("%s is in mode %s: switching to %s", profile.autopilot, link.vehicle_mode, name)
     since = time.monotonic()
     ack = link.command(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode])

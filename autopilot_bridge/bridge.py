@@ -297,8 +297,8 @@ class Bridge:
         if self._slow_since is None:
             self._slow_since = obs.time_s
         elif obs.time_s - self._slow_since > self.config.safety.stall_timeout_s:
-            modes = self.profile.modes
-            mode = modes.get(self.link.vehicle_mode, f"custom mode {self.link.vehicle_mode}")
+            wanted = self.profile.mode
+            mode = wanted[1] if wanted and wanted[0] == self.link.vehicle_mode else f"custom mode {self.link.vehicle_mode}"
             raise VehicleRefused(
                 f"{self.profile.autopilot} does not move: thrust {self.profile.thrust:.2f} commanded for "
                 f"{obs.time_s - self._slow_since:.0f} s, speed over ground {obs.estimate.speed_over_ground:.2f} m/s "

@@ -19,7 +19,8 @@ parameters read and checked, mode set and confirmed, ready, armed):
   ranges are the vehicle's own RCn_MIN/TRIM/MAX, and RCn_REVERSED flips the sense. Release:
   neutral once, then 0 on both channels (hand back to the RC receiver).
   MAV_CMD_DO_SET_SERVO is refused on an output that has a function, so it is not used.
-* ``ardusub``: MANUAL or STABILIZE mode, armed, sysid = MAV_GCS_SYSID. MANUAL_CONTROL with
+* ``ardusub``: STABILIZE mode (a yaw-rate command, which steers like a rudder; MANUAL's raw yaw
+  thrust makes LOS+PID weave), armed, sysid = MAV_GCS_SYSID. MANUAL_CONTROL with
   r = yaw (-1000..1000), x = forward thrust, z = 500 (neutral: it floats in MANUAL),
   target = the vehicle's system id, re-sent well inside the pilot-input failsafe
   (FS_PILOT_TIMEOUT, 3 s). Release: neutral sticks once, then silence.
@@ -72,9 +73,8 @@ class OutputProfile:
     commands_thrust = False
     default_thrust = 0.0
     """`profile.thrust` when it is not set (ProfileConfig.thrust says what each moves)."""
-    modes: dict[int, str] = {}
-    """Flight modes (HEARTBEAT custom_mode -> name) in which the vehicle obeys; the first one is
-    set when the vehicle is in none of them. Empty: no mode needed."""
+    mode: tuple[int, str] | None = None
+    """The flight mode (HEARTBEAT custom_mode, name) the vehicle is put in; None: no mode needed."""
 
     def __init__(self, cfg: ProfileConfig, link: Any):
         self.cfg, self.link = cfg, link
@@ -195,7 +195,7 @@ class ArduRoverProfile(RcOverrideProfile):
     autopilot = "ArduRover"
     commands_thrust = True
     default_thrust = 0.08
-    modes = {0: "MANUAL"}
+    mode = (0, "MANUAL")
 
     def _outputs(self, angle_rad: float) -> dict[int, int]:
         return {self.cfg.rc_channel: self.pwm(angle_rad),
@@ -252,13 +252,14 @@ class ArduRoverProfile(RcOverrideProfile):
 
 
 class ManualControlProfile(OutputProfile):
-    """ArduSub: MANUAL_CONTROL with r as yaw and x as forward thrust, in MANUAL or STABILIZE."""
+    """ArduSub: MANUAL_CONTROL with r as yaw rate and x as forward thrust, in STABILIZE."""
 
     dialect = "ardupilotmega"
     autopilot = "ArduSub"
     commands_thrust = True
-    default_thrust = 0.9
-    modes = {19: "MANUAL", 0: "STABILIZE"}
+    default_thrust = 1.0
+    mode = (0, "STABILIZE")  # r is a yaw-rate command there, like a rudder; in MANUAL it is raw
+                             # yaw thrust and LOS+PID weaved +-35 deg on SITL (README)
 
     def _send(self, angle_rad: float) -> None:
         r = round(self.normalised(angle_rad) * 1000)

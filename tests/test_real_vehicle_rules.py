@@ -95,7 +95,7 @@ def test_what_the_sub_does_when_the_learner_dies_is_read_from_its_parameters(par
     assert profile.failsafe(params)[0] == verdict
     profile.engage()
     profile.command(0.0)
-    assert link.messages[-1].x == 900 and link.messages[-1].z == 500  # forward thrust, neutral heave
+    assert link.messages[-1].x == 1000 and link.messages[-1].z == 500  # forward thrust, neutral heave
 
 
 def test_pwm_range_clamps_and_mirrors_about_trim():

@@ -13,7 +13,7 @@ class ProfileConfig:
 
     name: Literal["sim", "ardupilot-rover", "ardusub", "px4"] = "sim"
     """sim: our simulator (lockstep frames carry the rudder); ardupilot-rover: RC override of the
-    steering and throttle channels; ardusub: MANUAL_CONTROL (r yaw, x forward);
+    steering and throttle channels; ardusub: MANUAL_CONTROL (r yaw rate, x forward);
     px4: MAV_CMD_DO_SET_ACTUATOR."""
     full_deflection_deg: float = 20.0
     """Rudder angle at full command (PWM max, r=1000, actuator 1); match the vehicle's servo."""
@@ -35,7 +35,7 @@ class ProfileConfig:
     and on every exit. None: the profile's default, which moves ArduPilot's SITL vehicles at a
     REMUS-like pace (measured, README "On a real ArduPilot vehicle"): ardupilot-rover 0.08 (the
     motorboat at 1.4 m/s; 0.1: 2.0, 0.15: 3.0 m/s; 0.06 is inside RC3_DZ and does not move it),
-    ardusub 0.9 (1.05 m/s; 0.6: 0.8 m/s). Not used by sim and px4 (their vehicle holds its own
+    ardusub 1.0 (1.0 m/s in STABILIZE). Not used by sim and px4 (their vehicle holds its own
     speed).
     """
     throttle_channel: int = 3
