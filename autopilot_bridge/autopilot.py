@@ -7,11 +7,12 @@ vehicle's own words, its STATUSTEXT):
    RC ranges, RC_OVERRIDE_TIME, MAV_GCS_SYSID, failsafes) and use them: the PWM mapping from the
    vehicle's own ranges; a refusal when the vehicle ignores our system id; a loud warning, or a
    refusal unless `safety.allow_unsafe_failsafe`, when losing the learner would leave it moving.
-2. Put it in a mode the profile needs (Rover MANUAL; Sub MANUAL or STABILIZE), confirmed by its
+2. Put it in the mode the profile needs (Rover MANUAL; Sub STABILIZE), confirmed by its
    heartbeat.
-3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, and SYS_STATUS
-   saying its pre-arm checks pass; outputs neutral meanwhile (Rover refuses to arm while RC3 is
-   not neutral).
+3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, its own EKF
+   using an absolute position (EKF_STATUS_REPORT; ArduSub arms before it uses GPS, and its
+   position then jumps), and SYS_STATUS saying its pre-arm checks pass; outputs neutral meanwhile
+   (Rover refuses to arm while RC3 is not neutral).
 4. Arm, confirmed by its heartbeat; a refusal is retried while the vehicle is still getting ready,
    up to `link.ready_timeout_s`, then reported with the vehicle's last reason.
 """
@@ -24,11 +25,13 @@ from typing import Any
 
 from auv_sil.mav import mavlink
 from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
-from autopilot_bridge.profiles import OutputProfile, gcs_sysid
+from autopilot_bridge.profiles import SAFE, UNSAFE, OutputProfile, gcs_sysid
 
 log = logging.getLogger("autopilot_bridge.autopilot")
 
 PREARM_OK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+EKF_POS_HORIZ_ABS = 16  # ardupilotmega EKF_STATUS_FLAGS: absolute horizontal position good
+EKF_CONST_POS_MODE = 128  # ... not using any position source (holding a constant position)
 PROGRESS_EVERY_S = 5.0
 ARDUPILOT_TYPES = {mavlink.MAV_TYPE_GROUND_ROVER: "ardupilot-rover", mavlink.MAV_TYPE_SURFACE_BOAT: "ardupilot-rover",
                    mavlink.MAV_TYPE_SUBMARINE: "ardusub"}
@@ -50,6 +53,7 @@ class Readiness:
         self.origin = False
         self.position = False
         self.prearm_reported: bool | None = None  # None: no SYS_STATUS with the pre-arm bit yet
+        self.ekf_position: bool | None = None  # None: no EKF_STATUS_REPORT (not ArduPilot)
 
     def feed(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -59,6 +63,8 @@ class Readiness:
             self.position = True
         elif kind == "SYS_STATUS" and msg.onboard_control_sensors_present & PREARM_OK:
             self.prearm_reported = bool(msg.onboard_control_sensors_health & PREARM_OK)
+        elif kind == "EKF_STATUS_REPORT":
+            self.ekf_position = bool(msg.flags & EKF_POS_HORIZ_ABS) and not msg.flags & EKF_CONST_POS_MODE
 
     def missing(self) -> str | None:
         """What the vehicle still lacks before it can be armed, or None."""
@@ -66,6 +72,8 @@ class Readiness:
             return "no EKF origin yet (GPS_GLOBAL_ORIGIN)"
         if not self.position:
             return "no position fix yet (GLOBAL_POSITION_INT)"
+        if self.ekf_position is False:
+            return "its EKF has no absolute position yet (EKF_STATUS_REPORT)"
         if self.prearm_reported is False:
             return "pre-arm checks failing"
         return None
@@ -79,12 +87,11 @@ def take_control(link: VehicleLink, profile: OutputProfile, readiness: Readiness
     deadline = started + timeout_s
     params = link.read_parameters(profile.parameter_names())
     check_parameters(link, profile, params)
-    safe, failsafe = profile.failsafe(params)
-    if not safe and not allow_unsafe_failsafe:
+    verdict, failsafe = profile.failsafe(params)
+    if verdict == UNSAFE and not allow_unsafe_failsafe:
         raise VehicleRefused(f"refusing to drive {profile.autopilot}: {failsafe}")
     if failsafe:
-        (log.info if safe and "no GCS failsafe" not in failsafe else log.warning)(
-            "if the learner dies: %s", failsafe)
+        (log.info if verdict == SAFE else log.warning)("if the learner dies: %s", failsafe)
     profile.neutral()
     set_mode(link, profile, deadline)
     arm_when_ready(link, profile, readiness, deadline, started)
@@ -110,15 +117,15 @@ def check_parameters(link: VehicleLink, profile: OutputProfile, params: dict[str
     try:
         profile.adopt(params)
     except ValueError as err:
-        raise VehicleRefused(f"{profile.autopilot}'s parameters make no sense: {err}") from None
+        raise VehicleRefused(f"{profile.autopilot}: {err}") from None
     log.info("%s: steering %s, throttle %s", profile.autopilot, profile.steering, profile.throttle)
 
 
 def set_mode(link: VehicleLink, profile: OutputProfile, deadline: float) -> None:
     """Put the vehicle in a mode the profile needs, confirmed by its heartbeat."""
-    if not profile.modes or link.vehicle_mode in profile.modes:
+    if profile.mode is None or link.vehicle_mode == profile.mode[0]:
         return
-    mode, name = next(iter(profile.modes.items()))
+    mode, name = profile.mode
     log.info("%s is in mode %s: switching to %s", profile.autopilot, link.vehicle_mode, name)
     since = time.monotonic()
     ack = link.command(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode])
@@ -151,7 +158,7 @@ def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readine
         missing = readiness.missing()
         if missing is None:
             since = time.monotonic()
-            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], on_message=None)
+            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
             if ack.result == mavlink.MAV_RESULT_ACCEPTED and _confirmed_armed(link, profile):
                 log.info("%s armed after %.0f s", profile.autopilot, time.monotonic() - started)
                 return

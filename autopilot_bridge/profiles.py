@@ -19,7 +19,8 @@ parameters read and checked, mode set and confirmed, ready, armed):
   ranges are the vehicle's own RCn_MIN/TRIM/MAX, and RCn_REVERSED flips the sense. Release:
   neutral once, then 0 on both channels (hand back to the RC receiver).
   MAV_CMD_DO_SET_SERVO is refused on an output that has a function, so it is not used.
-* ``ardusub``: MANUAL or STABILIZE mode, armed, sysid = MAV_GCS_SYSID. MANUAL_CONTROL with
+* ``ardusub``: STABILIZE mode (a yaw-rate command, which steers like a rudder; MANUAL's raw yaw
+  thrust makes LOS+PID weave), armed, sysid = MAV_GCS_SYSID. MANUAL_CONTROL with
   r = yaw (-1000..1000), x = forward thrust, z = 500 (neutral: it floats in MANUAL),
   target = the vehicle's system id, re-sent well inside the pilot-input failsafe
   (FS_PILOT_TIMEOUT, 3 s). Release: neutral sticks once, then silence.
@@ -57,19 +58,23 @@ class PwmRange:
         return round(self.trim + value * span)
 
 
+SAFE, WARN, UNSAFE = "safe", "warn", "unsafe"
+
+
 class OutputProfile:
     """Base: scaling, reversal and re-sending of the rudder; subclasses build the messages.
 
-    Thrust: a profile with `commands_thrust` sends `cfg.thrust` forward with every setpoint once
+    Thrust: a profile with `commands_thrust` sends `cruise_thrust` forward with every setpoint once
     `engage()` was called (after arming), neutral before that and on release."""
 
     dialect = "common"
     """The MAVLink dialect the vehicle speaks (what the link parses)."""
     autopilot = "the vehicle"
     commands_thrust = False
-    modes: dict[int, str] = {}
-    """Flight modes (HEARTBEAT custom_mode -> name) in which the vehicle obeys; the first one is
-    set when the vehicle is in none of them. Empty: no mode needed."""
+    default_thrust = 0.0
+    """`profile.thrust` when it is not set (ProfileConfig.thrust says what each moves)."""
+    mode: tuple[int, str] | None = None
+    """The flight mode (HEARTBEAT custom_mode, name) the vehicle is put in; None: no mode needed."""
 
     def __init__(self, cfg: ProfileConfig, link: Any):
         self.cfg, self.link = cfg, link
@@ -78,6 +83,7 @@ class OutputProfile:
         self.throttle = PwmRange(cfg.throttle_pwm_min, cfg.throttle_pwm_trim, cfg.throttle_pwm_max)
         self.angle_rad: float | None = None  # the setpoint being held, None = released
         self.engaged = False  # thrust on (the vehicle is armed and ours)
+        self.cruise_thrust = self.default_thrust if cfg.thrust is None else cfg.thrust
         self._next_send = 0.0
 
     # ----------------------------------------------------------------- rudder
@@ -93,7 +99,7 @@ class OutputProfile:
     @property
     def thrust(self) -> float:
         """The forward thrust being commanded now, 0..1."""
-        return self.cfg.thrust if (self.engaged and self.commands_thrust) else 0.0
+        return self.cruise_thrust if (self.engaged and self.commands_thrust) else 0.0
 
     def command(self, angle_rad: float) -> None:
         """Hold this angle: send it now and keep re-sending it from `keepalive`."""
@@ -130,9 +136,11 @@ class OutputProfile:
     def adopt(self, params: dict[str, float]) -> None:
         """Take the vehicle's own ranges from its parameters (missing ones: the config's)."""
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
-        """(vehicle left safe?, what the vehicle does when the learner dies), from its parameters."""
-        return True, ""
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
+        """(verdict, what the vehicle does when the learner dies), from its parameters; the verdict
+        is SAFE (it stops or holds), WARN (it falls back to something outside our control) or
+        UNSAFE (it keeps going on the learner's last command)."""
+        return SAFE, ""
 
     def _send(self, angle_rad: float) -> None:
         raise NotImplementedError
@@ -186,7 +194,8 @@ class ArduRoverProfile(RcOverrideProfile):
     dialect = "ardupilotmega"
     autopilot = "ArduRover"
     commands_thrust = True
-    modes = {0: "MANUAL"}
+    default_thrust = 0.08
+    mode = (0, "MANUAL")
 
     def _outputs(self, angle_rad: float) -> dict[int, int]:
         return {self.cfg.rc_channel: self.pwm(angle_rad),
@@ -194,7 +203,7 @@ class ArduRoverProfile(RcOverrideProfile):
 
     def _channel_params(self) -> tuple[str, ...]:
         return tuple(f"RC{ch}_{what}" for ch in (self.cfg.rc_channel, self.cfg.throttle_channel)
-                     for what in ("MIN", "TRIM", "MAX", "REVERSED"))
+                     for what in ("MIN", "TRIM", "MAX", "REVERSED")) + (f"RC{self.cfg.throttle_channel}_DZ",)
 
     def parameter_names(self) -> tuple[str, ...]:
         return self._channel_params() + ARDUPILOT_GCS_PARAMS + ("RC_OVERRIDE_TIME", "FS_TIMEOUT", "FS_ACTION")
@@ -212,8 +221,16 @@ class ArduRoverProfile(RcOverrideProfile):
         self.steering = channel_range(c.rc_channel, self.steering, bool(_param(params, f"RC{c.rc_channel}_REVERSED", 0)))
         self.throttle = channel_range(c.throttle_channel, self.throttle,
                                       bool(_param(params, f"RC{c.throttle_channel}_REVERSED", 0)))
+        dead_zone = _param(params, f"RC{c.throttle_channel}_DZ", 0)
+        offset = abs(self.throttle.of(self.cruise_thrust) - self.throttle.trim)
+        if self.cruise_thrust > 0 and offset <= dead_zone:
+            # ArduRover reads such a throttle as zero: the boat never moves, and full port rudder
+            # at zero throttle is its stick-disarm gesture (ARMING_RUDDER)
+            raise ValueError(f"profile.thrust={self.cruise_thrust:g} is {offset} us from throttle trim, "
+                             f"inside its dead zone RC{c.throttle_channel}_DZ={dead_zone:g}: the boat "
+                             f"would not move; raise profile.thrust")
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
         override_s = _param(params, "RC_OVERRIDE_TIME", 3.0)
         gcs = int(_param(params, "FS_GCS_ENABLE", 0))
         action = int(_param(params, "FS_ACTION", 2))
@@ -221,26 +238,28 @@ class ArduRoverProfile(RcOverrideProfile):
         actions = {0: "nothing", 1: "RTL", 2: "Hold", 3: "SmartRTL or RTL", 4: "SmartRTL or Hold",
                    5: "Terminate", 6: "Loiter or Hold"}
         if gcs and action:
-            return True, (f"ArduRover switches to {actions.get(action, f'FS_ACTION {action}')} "
+            return SAFE, (f"ArduRover switches to {actions.get(action, f'FS_ACTION {action}')} "
                           f"{timeout:g} s after the learner's last heartbeat (FS_GCS_ENABLE={gcs})")
         if override_s > 0:
-            return True, (f"ArduRover keeps the learner's last throttle and rudder for RC_OVERRIDE_TIME="
+            return WARN, (f"ArduRover keeps the learner's last throttle and rudder for RC_OVERRIDE_TIME="
                           f"{override_s:g} s, then takes them from its RC receiver: no GCS failsafe "
                           f"(FS_GCS_ENABLE={gcs}); set FS_GCS_ENABLE=1 to Hold {timeout:g} s after the "
                           f"learner is gone")
-        return False, (f"ArduRover would keep the learner's last throttle and rudder for ever: "
+        return UNSAFE, (f"ArduRover would keep the learner's last throttle and rudder for ever: "
                        f"RC_OVERRIDE_TIME={override_s:g} (overrides never lapse) and FS_GCS_ENABLE={gcs}; "
                        f"set FS_GCS_ENABLE=1 or RC_OVERRIDE_TIME=3 on the vehicle, or accept it with "
                        f"--set safety.allow_unsafe_failsafe=true")
 
 
 class ManualControlProfile(OutputProfile):
-    """ArduSub: MANUAL_CONTROL with r as yaw and x as forward thrust, in MANUAL or STABILIZE."""
+    """ArduSub: MANUAL_CONTROL with r as yaw rate and x as forward thrust, in STABILIZE."""
 
     dialect = "ardupilotmega"
     autopilot = "ArduSub"
     commands_thrust = True
-    modes = {19: "MANUAL", 0: "STABILIZE"}
+    default_thrust = 1.0
+    mode = (0, "STABILIZE")  # r is a yaw-rate command there, like a rudder; in MANUAL it is raw
+                             # yaw thrust and LOS+PID weaved +-35 deg on SITL (README)
 
     def _send(self, angle_rad: float) -> None:
         r = round(self.normalised(angle_rad) * 1000)
@@ -253,19 +272,19 @@ class ManualControlProfile(OutputProfile):
     def parameter_names(self) -> tuple[str, ...]:
         return ARDUPILOT_GCS_PARAMS + ("FS_GCS_TIMEOUT", "FS_PILOT_INPUT", "FS_PILOT_TIMEOUT")
 
-    def failsafe(self, params: dict[str, float]) -> tuple[bool, str]:
+    def failsafe(self, params: dict[str, float]) -> tuple[str, str]:
         pilot = int(_param(params, "FS_PILOT_INPUT", 2))
         pilot_s = _param(params, "FS_PILOT_TIMEOUT", 3.0)
         gcs = int(_param(params, "FS_GCS_ENABLE", 2))
         gcs_s = _param(params, "FS_GCS_TIMEOUT", 5.0)
         gcs_actions = {2: "disarms", 3: "holds depth/position", 4: "surfaces"}
         if pilot == 2:
-            return True, (f"ArduSub disarms {pilot_s:g} s after the learner's last MANUAL_CONTROL "
+            return SAFE, (f"ArduSub disarms {pilot_s:g} s after the learner's last MANUAL_CONTROL "
                           f"(FS_PILOT_INPUT=2)")
         if gcs in gcs_actions:
-            return True, (f"ArduSub {gcs_actions[gcs]} {gcs_s:g} s after the learner's last heartbeat "
+            return SAFE, (f"ArduSub {gcs_actions[gcs]} {gcs_s:g} s after the learner's last heartbeat "
                           f"(FS_GCS_ENABLE={gcs})")
-        return False, (f"ArduSub would keep going on the learner's last MANUAL_CONTROL: FS_PILOT_INPUT="
+        return UNSAFE, (f"ArduSub would keep going on the learner's last MANUAL_CONTROL: FS_PILOT_INPUT="
                        f"{pilot} and FS_GCS_ENABLE={gcs} neither disarm nor stop it; set FS_PILOT_INPUT=2 "
                        f"on the vehicle, or accept it with --set safety.allow_unsafe_failsafe=true")
 
