@@ -28,7 +28,7 @@ from autopilot_bridge.geometry import wrap_angle
 from autopilot_bridge.guidance import LosGuidance, select_course
 from autopilot_bridge.intake import TelemetryIntake, Truth
 from autopilot_bridge.autopilot import Readiness, suggested_profile, take_control
-from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
+from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused, result_name
 from autopilot_bridge.paths import Path, make_path
 from autopilot_bridge.profiles import PROFILES, make_profile
 from autopilot_bridge.safety import SafetyGuard
@@ -182,13 +182,14 @@ class Bridge:
         ack = self.link.command(mavlink.MAV_CMD_USER_2, [north, east, math.degrees(heading), speed,
                                                          float(self.reset_count), 0.0 if self.lockstep else 1.0,
                                                          float(noise_seed)])
-        if ack.result == mavlink.MAV_RESULT_UNSUPPORTED:  # not our simulator: a real vehicle
+        if ack.result == mavlink.MAV_RESULT_UNSUPPORTED and not self.lockstep:
+            # not our simulator (a lockstep vehicle is, whatever a stray ack says): a real vehicle
             log.warning("the vehicle does not take SIM_RESET: a real vehicle; episodes start by "
                         "driving back to the start")
             self._become_real_vehicle()
             return self.return_to_start(north, east, heading)
         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise VehicleRefused(f"SIM_RESET refused by the simulator (MAV_RESULT {ack.result})")
+            raise LinkError(f"SIM_RESET refused by the simulator ({result_name(ack.result)})")
         if not self.lockstep:
             self.link.poll(0.05)
         self.intake.start_epoch()

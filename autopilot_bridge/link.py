@@ -106,6 +106,10 @@ class VehicleLink:
         self.cfg = cfg
         self.connection = master or cfg.master
         self.conn = connect(self.connection, cfg.system_id, cfg.component_id, dialect)
+        self.stats = LinkStats()
+        # A peer of a larger dialect sends ids we do not know: not errors. To a common.xml peer
+        # (our simulator) an unknown id is a corrupted frame, counted as bad.
+        self._unknown = self.stats.unknown if dialect != "common" else None
         if cfg.signing_key_file:
             signing.sign(self.conn.mav, load_key(cfg.signing_key_file, "link.signing_key_file"), link_id=1)
         self.mav = self.conn.mav
@@ -120,7 +124,6 @@ class VehicleLink:
         self.last_vehicle_heartbeat: float | None = None
         self.link_up = False
         self.frame = 0  # the last lockstep step the vehicle confirmed
-        self.stats = LinkStats()
         self._next_heartbeat = 0.0
         self.listeners: list[Callable[[Any], None]] = []
         # Lockstep bookkeeping of the vehicle's MAVLink sequence numbers (unwrapped to ints).
@@ -162,7 +165,7 @@ class VehicleLink:
                 return msgs
         for _ in range(10000):
             try:
-                batch, bad, more = read_messages(self.conn, self.stats.unknown)
+                batch, bad, more = read_messages(self.conn, self._unknown)
             except Exception as err:  # a parser error must not stop the companion
                 self.stats.bad_data += 1
                 log.debug("parser error: %r", err)

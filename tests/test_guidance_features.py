@@ -63,9 +63,21 @@ def test_desired_course_points_towards_the_path(path, x, y, la):
             assert turn == pytest.approx(0.0, abs=1e-6)
 
 
+def _does_not_fold_back(points) -> bool:
+    """Consecutive legs turn by less than 170 deg: a leg that runs back over the last one leaves
+    no side of the path to steer towards at the corner (found by hypothesis: east, then west)."""
+    for a, b, c in zip(points, points[1:], points[2:]):
+        first = math.atan2(b[1] - a[1], b[0] - a[0])
+        second = math.atan2(c[1] - b[1], c[0] - b[0])
+        if abs(wrap_angle(second - first)) > math.radians(170):
+            return False
+    return True
+
+
 @FAST
 @given(st.lists(st.tuples(st.floats(-100, 100), st.floats(-100, 100)), min_size=2, max_size=5)
-       .filter(lambda ps: all(math.dist(a, b) > 1.0 for a, b in zip(ps, ps[1:]))),
+       .filter(lambda ps: all(math.dist(a, b) > 1.0 for a, b in zip(ps, ps[1:])))
+       .filter(_does_not_fold_back),
        coord, coord, lookahead)
 def test_polyline_desired_course_points_towards_the_leg(points, n, e, la):
     path = Polyline(points)
