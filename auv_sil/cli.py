@@ -15,6 +15,7 @@ import sys
 from typing import Any, Callable
 
 from auv_sil.config import ConfigError, load_config
+from auv_sil.connection import BadConnection, check_connection
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -42,7 +43,7 @@ def _sim_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="seed of sensor noise and current (sim.seed)")
     p.add_argument("--tlog", metavar="FILE", help="telemetry log path (sim.tlog; '' disables)")
     p.add_argument("--max-steps", type=int, metavar="N", help="stop after N steps")
-    p.set_defaults(run=run_sim)
+    p.set_defaults(run=run_sim, connections=("out",))
 
 
 def _sim_overrides(args: argparse.Namespace) -> list[str]:
@@ -79,7 +80,7 @@ def _follow_parser(sub: Any) -> None:
     p.add_argument("--controller", default="los-pid", choices=["los-pid"])
     p.add_argument("--episodes", type=int, default=1, metavar="N")
     p.add_argument("--tlog", metavar="FILE", help="the bridge's telemetry log (off by default)")
-    p.set_defaults(run=run_follow)
+    p.set_defaults(run=run_follow, connections=("master",))
 
 
 def run_follow(args: argparse.Namespace) -> dict[str, Any]:
@@ -102,7 +103,7 @@ def _learn_parser(sub: Any) -> None:
     p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
     p.add_argument("--resume", metavar="D", help="continue the run in D from its checkpoint")
     p.add_argument("--eval", metavar="CKPT", help="greedy evaluation of a checkpoint (no learning)")
-    p.set_defaults(run=run_learn)
+    p.set_defaults(run=run_learn, connections=("master", "station"))
 
 
 def run_learn(args: argparse.Namespace) -> dict[str, Any]:
@@ -146,7 +147,7 @@ def _station_parser(sub: Any) -> None:
     p.add_argument("--trainer", choices=["human", "simulated"],
                    help="human: the curses console; simulated: the headless oracle (default: trainer.kind)")
     p.add_argument("--seed", type=int, help="seed of the simulated trainer (trainer.seed)")
-    p.set_defaults(run=run_station)
+    p.set_defaults(run=run_station, connections=("learner",))
 
 
 def run_station(args: argparse.Namespace) -> dict[str, Any]:
@@ -159,6 +160,7 @@ def run_station(args: argparse.Namespace) -> dict[str, Any]:
     trainer = args.trainer or cfg.kind
     if trainer == "none":
         raise BadInput("trainer.kind is none: pass --trainer human or --trainer simulated")
+    needs_terminal(trainer)
     connection = args.learner or station_connection(cfg.learner_endpoint)
     run = run_console if trainer == "human" else run_simulated
     try:
@@ -194,6 +196,7 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     if args.episodes < 1:
         raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
     config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
+    needs_terminal(args.trainer)
     lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
     if args.resume and not args.run_dir:
@@ -205,6 +208,9 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
         except ValueError:
             raise BadInput(f"--ports must be two port numbers L,S, got {args.ports!r}") from None
         ports = (learner_port, station_port)
+    for flag, port in (("--gcs-port", args.gcs_port), *(("--ports", p) for p in ports or ())):
+        if not 1 <= port <= 65535:
+            raise BadInput(f"{flag}: port {port} is out of range (1..65535)")
     recording_args = []
     if args.viewer:
         from auv_sil.recording import spawn_viewer
@@ -343,11 +349,27 @@ def run_keygen(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _stop_on_signals(stop: Callable[[], None]) -> None:
+    """Ctrl-C, SIGTERM and SIGHUP (the terminal closed, or `up` died) all stop cleanly."""
     def handler(signum: int, frame: Any) -> None:
         stop()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, handler)
+
+
+def _check_connections(args: argparse.Namespace) -> None:
+    """Every connection-string flag of the command, before anything starts (auv_sil/connection.py)."""
+    for dest in getattr(args, "connections", ()):
+        value = getattr(args, dest, None)
+        for one in value if isinstance(value, list) else [value] if value is not None else []:
+            check_connection(one, f"--{dest}")
+
+
+def needs_terminal(trainer: str) -> None:
+    """The human console draws on a terminal and reads its keys: refuse before starting anything."""
+    if trainer == "human" and not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise BadInput("the human console needs a terminal (stdin and stdout are not one): run it in a "
+                       "terminal or tmux, or use --trainer simulated")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -366,16 +388,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from auv_sil.launcher import die_with_parent
+
+    die_with_parent()  # a child of `up` never outlives it
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        _check_connections(args)
         summary = args.run(args)
     except ConfigError as err:
         print(f"auv-sil {args.command}: config error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except BadInput as err:
+    except (BadInput, BadConnection) as err:
         print(f"auv-sil {args.command}: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -8,13 +8,20 @@ Station -> learner
   (time_boot_ms, value); a retry repeats both and is acknowledged again, credited once.
 * NAMED_VALUE_FLOAT ``HUMAN_NONE``: "I judged the step at time_boot_ms and give no feedback"
   (the simulated trainer in lockstep answers every step, so runs are reproducible).
-* NAMED_VALUE_INT ``LRN_PAUSE`` (1 pause, 0 resume), ``LRN_SAVE`` (1: write a checkpoint now).
+* NAMED_VALUE_INT ``LRN_PAUSE`` (1 pause, 0 resume), ``LRN_SAVE`` (1: write a checkpoint now),
+  ``LRN_STOP`` (1: end training now, as Ctrl-C of the learner does: the step ends, the checkpoint
+  is written once, the run's summary says ``"interrupted": true``). Pause and stop are re-sent by
+  the station until the learner's LRN_STATE confirms them.
 
 Learner -> station
 * NAMED_VALUE_INT ``HRWD_ACK``: time_boot_ms = the press's stamp; value = the learner's global
   step number (its transition id, counted over the whole run) the reward was credited to (>= 0),
   or a negative refusal code (`REFUSAL_CODES`). The feedback log has the episode and step too.
 * NAMED_VALUE_FLOAT status, time_boot_ms = vehicle time of the step: see `STATUS_FIELDS`.
+  While paused in real time the learner keeps publishing the vehicle's status (the safe
+  controller's steps; STEP and TID stay those of the last learning step).
+* NAMED_VALUE_INT ``LRN_STATE``: value = `LEARNING`, `PAUSED` or `STOPPED`; sent at once on every
+  change and again with every heartbeat (1 Hz), so a station shows "paused" only once it is true.
 """
 
 from __future__ import annotations
@@ -24,6 +31,11 @@ HUMAN_NONE = "HUMAN_NONE"
 PAUSE = "LRN_PAUSE"
 SAVE = "LRN_SAVE"
 ACK = "HRWD_ACK"
+STOP = "LRN_STOP"
+STATE = "LRN_STATE"
+
+LEARNING, PAUSED, STOPPED = 0, 1, 2
+STATE_NAMES = {LEARNING: "learning", PAUSED: "paused", STOPPED: "stopped"}
 
 ALLOWED_REWARDS = (0.8, 0.5, -0.5, -0.8)
 
@@ -48,6 +60,9 @@ STATUS_FIELDS = {
     "RUDDER": "last rudder action, rad",
     "REWARD": "environment reward of the step",
     "LOSS": "last TD loss",
+    "TID": "the step's transition id (HRWD_ACK's step number): ack - TID + STEP = the credited step",
+    "PATH_CRS": "path tangent course at P, rad",
+    "LOS_M": "distance from P to the LOS point S along the tangent, m",
 }
 
 

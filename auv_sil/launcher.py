@@ -2,9 +2,14 @@
 
 Ports are free ones picked at start (the ground-station endpoint 14550 is kept, so MAVProxy or
 QGroundControl listening there see the vehicle). Each child writes its log to
-`<run_dir>/logs/<name>.log`; `up` waits until each is healthy, forwards Ctrl-C, stops all
-children cleanly when the learner finishes or one dies, and exits non-zero naming the process
-that failed.
+`<run_dir>/logs/<name>.log`; `up` waits until each is healthy and exits non-zero naming the
+process that failed.
+
+Stopping: when the learner finishes, a child dies, the human console quits (`Q`), or `up` gets
+SIGINT (Ctrl-C), SIGTERM or SIGHUP (its terminal closed), `up` stops the learner first (it ends
+its step and writes its checkpoint once, while the vehicle is still there), then the others;
+whatever is left after `STOP_TIMEOUT_S` is killed. Children never outlive `up`: each asks the
+kernel for SIGTERM when its parent dies (`die_with_parent`), so even a SIGKILL of `up` stops them.
 """
 
 from __future__ import annotations
@@ -16,12 +21,45 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("auv_sil.up")
+
+PARENT_ENV = "AUV_SIL_PARENT_PID"
+"""Set by `Stack.start` in a child's environment: the pid the child must not outlive."""
+STOP_TIMEOUT_S = 4.5
+"""Stopping the stack: SIGINT, then SIGKILL for whatever still runs this long after."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def die_with_parent() -> None:
+    """In a child started by `Stack.start`: get SIGTERM when `up` dies, however it dies.
+
+    Linux: prctl(PR_SET_PDEATHSIG); elsewhere a thread that watches the parent pid. The variable
+    is removed at once, so what this child starts in turn does not inherit the parent's pid."""
+    parent = os.environ.pop(PARENT_ENV, None)
+    if not parent:
+        return
+    parent_pid = int(parent)
+    try:
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        if ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl failed")
+    except (OSError, AttributeError):  # not Linux: watch the parent ourselves
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    if os.getppid() != parent_pid:  # it died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 _handed_out: set[int] = set()
@@ -64,12 +102,20 @@ class Stack:
         self.run_dir = run_dir
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         self.children: list[Child] = []
+        self.interrupted = False
+
+    def interrupt(self, signum: int | None = None, frame: Any = None) -> None:
+        """A signal handler (SIGINT/SIGTERM/SIGHUP) or a quit: the supervising loop stops."""
+        self.interrupted = True
+
+    def child(self, name: str) -> Child | None:
+        return next((c for c in self.children if c.name == name), None)
 
     def start(self, name: str, args: list[str], foreground: bool = False) -> Child:
         """Start `python -m auv_sil ARGS`; a foreground child keeps the terminal (the console)."""
         cmd = [sys.executable, "-m", "auv_sil", *args]
         log.info("starting %s: %s", name, " ".join(cmd[2:]))
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())}
         if foreground:
             proc = subprocess.Popen(cmd, env=env)
             child = Child(name, proc, None)
@@ -86,7 +132,7 @@ class Stack:
 
     def wait_healthy(self, child: Child, marker: str, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
-        while marker not in child.log_text():
+        while marker not in child.log_text() and not self.interrupted:
             if child.proc.poll() is not None:
                 raise ChildFailed(child.name, f"exited with code {child.proc.returncode} while starting:\n{child.tail()}")
             if time.monotonic() > deadline:
@@ -100,19 +146,29 @@ class Stack:
             if code not in (None, 0):
                 raise ChildFailed(child.name, f"died with exit code {code}:\n{child.tail()}")
 
-    def stop(self, timeout_s: float = 15.0) -> None:
-        """SIGINT to every child still running (learner first: it checkpoints), then wait; kill stragglers."""
-        for child in reversed(self.children):
+    def stop(self, first: str | None = None, timeout_s: float = STOP_TIMEOUT_S) -> None:
+        """SIGINT to the child named `first` and wait for it (the learner: it ends its step and
+        checkpoints while the vehicle still answers), then to the others; SIGKILL stragglers
+        `timeout_s` after the start. A foreground child (the console, which holds the terminal)
+        is waited for before anything is logged, so no line lands on its screen."""
+        deadline = time.monotonic() + timeout_s
+        ordered = sorted(self.children, key=lambda c: c.name != first)
+        for i, child in enumerate(ordered):
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout_s
-        for child in reversed(self.children):
-            try:
-                child.proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in time: killing pid %d", child.name, child.proc.pid)
-                child.proc.kill()
-                child.proc.wait()
+            if i == 0 and first is not None:
+                self._wait(child, deadline)
+        for child in sorted(ordered, key=lambda c: c.log_path is not None):  # foreground first
+            self._wait(child, deadline)
+
+    def _wait(self, child: Child, deadline: float) -> None:
+        try:
+            child.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.proc.kill()
+            child.proc.wait()
+            log.warning("%s did not stop within %.1f s: killed pid %d", child.name, STOP_TIMEOUT_S,
+                        child.proc.pid)
 
 
 def last_json(text: str) -> dict[str, Any] | None:
@@ -123,6 +179,18 @@ def last_json(text: str) -> dict[str, Any] | None:
             except json.JSONDecodeError:
                 return None
     return None
+
+
+def supervise(stack: Stack) -> None:
+    """Until the learner is done: raise if a child fails; a console that quits (`Q`) ends the run."""
+    learner, station = stack.child("learner"), stack.child("station")
+    while not stack.interrupted and learner is not None and learner.proc.poll() is None:
+        stack.check()
+        if station is not None and station.log_path is None and station.proc.poll() is not None:
+            stack.interrupt()  # the trainer quit: the run ends with the console
+        time.sleep(0.1)
+    if not stack.interrupted:
+        stack.check()
 
 
 def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: str, episodes: int,
@@ -137,43 +205,35 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
     common = (["--config", config_path] if config_path else []) + [a for o in overrides for a in ("--set", o)]
     rec = ["--set", f"recording.recording_id={recording_id_for(run_dir)}", *(recording_args or [])]
     stack = Stack(run_dir)
-    interrupted = False
-
-    def on_signal(signum: int, frame: Any) -> None:
-        nonlocal interrupted
-        interrupted = True
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, stack.interrupt) for s in STOP_SIGNALS}
     started = time.monotonic()
     try:
         clock = ["--lockstep"] if lockstep else ["--speed", str(speed or 1.0)]
         sim = stack.start("sim", ["sim", *common, *clock, "--out", f"udpout:127.0.0.1:{learner_port}",
                                   "--out", f"udpout:127.0.0.1:{gcs_port}", "--tlog", str(run_dir / "sim.tlog"), *rec])
         stack.wait_healthy(sim, "vehicle up")
-        print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
-              f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
-        learner = stack.start("learner", [
-            "learn", *common, *rec, "--agent", agent, "--episodes", str(episodes),
-            *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
-            "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
-            "--set", f"trainer.kind={trainer}"])
-        stack.wait_healthy(learner, "link up")
-        station = None
-        if trainer != "none":
-            station = stack.start("station", ["station", *common, "--trainer", trainer,
-                                              "--learner", f"udpout:127.0.0.1:{station_port}", *rec],
-                                  foreground=trainer == "human")
-        while learner.proc.poll() is None and not interrupted:
-            stack.check()
-            time.sleep(0.1)
-        if interrupted:
-            log.warning("interrupted: stopping the stack")
-        stack.check()
+        if not stack.interrupted:
+            print(f"auv-sil up: vehicle for a second GCS at udpin:127.0.0.1:{gcs_port} "
+                  f"(e.g. mavproxy.py --master=udpin:127.0.0.1:{gcs_port})", file=sys.stderr, flush=True)
+            learner = stack.start("learner", [
+                "learn", *common, *rec, "--agent", agent, "--episodes", str(episodes),
+                *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
+                "--master", f"udpin:127.0.0.1:{learner_port}", "--station", f"udpin:127.0.0.1:{station_port}",
+                "--set", f"trainer.kind={trainer}"])
+            stack.wait_healthy(learner, "link up")
+        if trainer != "none" and not stack.interrupted:
+            stack.start("station", ["station", *common, "--trainer", trainer,
+                                    "--learner", f"udpout:127.0.0.1:{station_port}", *rec],
+                        foreground=trainer == "human")
+        supervise(stack)
     finally:
-        stack.stop()
+        stack.stop(first="learner")
         for s, handler in previous.items():
             signal.signal(s, handler)
-    learner_summary = last_json(learner.log_text())
+    if stack.interrupted:
+        log.warning("interrupted: the stack is stopped")
+    learner, station = stack.child("learner"), stack.child("station")
+    learner_summary = last_json(learner.log_text()) if learner else None
     recording = None
     parts = sorted(run_dir.glob("recording.*.rrd"))
     if save is not None and parts:
@@ -183,7 +243,7 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
     return {
         "recording": recording or [str(p) for p in parts],
         "command": "up", "agent": agent, "trainer": trainer, "run_dir": str(run_dir),
-        "interrupted": interrupted, "wall_time_s": round(time.monotonic() - started, 2),
+        "interrupted": stack.interrupted, "wall_time_s": round(time.monotonic() - started, 2),
         "learner": learner_summary,
         "station": last_json(station.log_text()) if station is not None and station.log_path else None,
         "sim": last_json(sim.log_text()),

@@ -30,6 +30,8 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")  # standard messages only (no
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from auv_sil.connection import connection_problem  # noqa: E402
+
 MAV_CMD_SIM_STEP = mavlink.MAV_CMD_USER_1
 MAV_CMD_SIM_RESET = mavlink.MAV_CMD_USER_2
 
@@ -64,6 +66,9 @@ def encoder(system_id: int, component_id: int) -> mavlink.MAVLink:
 
 def connect(connection: str, system_id: int, component_id: int):
     """Open a pymavlink connection string (udpin:/udpout:/tcp:/serial) in MAVLink 2."""
+    problem = connection_problem(connection)
+    if problem is not None:  # pymavlink would guess (a bare HOST:PORT) or die in the socket layer
+        raise ConnectionError(f"cannot open MAVLink connection {connection!r}: {problem}")
     try:
         conn = mavutil.mavlink_connection(
             connection, source_system=system_id, source_component=component_id, autoreconnect=True

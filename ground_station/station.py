@@ -14,6 +14,9 @@ udpin, trainer.learner_endpoint). Call `poll()` often (every ~50 ms); it
   the next status arrives. Nothing is dropped silently: every press ends credited, refused or
   lost, and stays in `history` with that result.
 
+Pause and stop are requests: re-sent every trainer.press_retry_s until the learner's LRN_STATE
+says it is done (`learner_state`), so a display shows "paused" only when the learner is.
+
 The wire is auv_sil/feedback.py. A press is identified by (stamp, value), the ack only by the
 stamp, so a second press on the same stamp waits until the first has its answer (`queued`).
 """
@@ -44,13 +47,11 @@ FINAL = (CREDITED, REFUSED, LOST, UNSENT)
 
 def station_connection(learner_endpoint: str) -> str:
     """The station's side of the learner's endpoint: udpin:H:P -> udpout:H:P (0.0.0.0 ->
-    127.0.0.1), udpout -> udpin, tcpin -> tcp, tcp -> tcpin; anything else as it is."""
+    127.0.0.1), udpout -> udpin, tcpin -> tcp, tcp -> tcpin; anything else (serial) as it is."""
     kind, sep, rest = learner_endpoint.partition(":")
     if not sep:
         return learner_endpoint
     if kind not in ("udpin", "udpout", "udp", "tcpin", "tcp"):
-        if rest.isdigit():  # a bare host:port is udpin to pymavlink
-            return f"udpout:{'127.0.0.1' if kind in ('', '0.0.0.0') else kind}:{rest}"
         return learner_endpoint
     host, _, port = rest.rpartition(":")
     if kind in ("udpin", "udp"):
@@ -71,6 +72,7 @@ class Press:
     created: float
     episode: int | None = None  # what was on display when it was pressed
     step: int | None = None
+    tid: int | None = None  # the displayed step's transition id (status TID), to read the ack in steps
     state: str = QUEUED
     tries: int = 0
     last_sent: float | None = None
@@ -81,9 +83,17 @@ class Press:
     def final(self) -> bool:
         return self.state in FINAL
 
+    @property
+    def credited_step(self) -> int | None:
+        """The episode step the learner credited: the ack counts transitions (over the run), the
+        display steps within the episode; the status's TID relates the two."""
+        if self.state != CREDITED or self.step is None or self.tid is None or self.tid < 0:
+            return None
+        return self.step + (self.result - self.tid)
+
     def describe(self) -> str:
         if self.state == CREDITED:
-            return f"credited to step {self.result}"
+            return "credited" if self.credited_step is not None else f"credited to transition {self.result}"
         if self.state == REFUSED:
             return f"refused: {feedback.REFUSAL_CODES.get(self.result, f'code {self.result}')}"
         if self.state == LOST:
@@ -135,6 +145,10 @@ class Station:
         self.learner_id: tuple[int, int] | None = None
         self.last_heard: float | None = None
         self.paused_requested = False
+        self.stop_requested = False
+        self.learner_state: int | None = None  # LRN_STATE: what the learner says it does
+        self.recent: deque[Status] = deque(maxlen=100)  # the latest statuses, oldest first (trends)
+        self._next_command = 0.0  # when to re-send an unconfirmed pause / stop
         self._was_up = False
         self._next_heartbeat = 0.0
 
@@ -170,6 +184,7 @@ class Station:
         for status in statuses:
             self._on_status(status)
         self._retry(now, new_status=bool(statuses))
+        self._repeat_commands(now)
         self._update_link(now)
         return statuses
 
@@ -184,6 +199,8 @@ class Station:
             return self.assembler.add(int(msg.time_boot_ms), feedback.name_of(msg), float(msg.value), now)
         if kind == "NAMED_VALUE_INT" and feedback.name_of(msg) == feedback.ACK:
             self._on_ack(int(msg.time_boot_ms), int(msg.value), now)
+        elif kind == "NAMED_VALUE_INT" and feedback.name_of(msg) == feedback.STATE:
+            self.learner_state = int(msg.value)
         return []
 
     def _on_status(self, status: Status) -> None:
@@ -191,6 +208,10 @@ class Station:
         latest = self.latest
         if latest is None or status.time_boot_ms >= latest.time_boot_ms or status.episode != latest.episode:
             self.latest = status  # newer, or the clock went back with a new episode (a new run)
+            if self.recent and (status.episode != self.recent[-1].episode
+                                or status.time_boot_ms < self.recent[-1].time_boot_ms):
+                self.recent.clear()  # a new episode: trends start over
+            self.recent.append(status)
 
     def _on_ack(self, stamp_ms: int, result: int, now: float) -> None:
         press = next((p for p in self._active if p.state == WAITING and p.stamp_ms == stamp_ms), None)
@@ -255,7 +276,7 @@ class Station:
         now = self.clock()
         press = Press(float(value), stamp_ms, now)
         if shown is not None and shown.time_boot_ms == stamp_ms:
-            press.episode, press.step = shown.episode, shown.step
+            press.episode, press.step, press.tid = shown.episode, shown.step, shown.tid
         self.count.presses += 1
         self.history.append(press)
         if stamp_ms is None:
@@ -284,9 +305,33 @@ class Station:
         self._send(mavlink.MAVLink_named_value_float_message(stamp_ms, feedback.HUMAN_NONE.encode(), 0.0))
 
     def set_paused(self, paused: bool) -> None:
-        """Ask the learner to pause (True) or resume learning."""
+        """Ask the learner to pause (True) or resume learning (re-sent until it confirms)."""
         self.paused_requested = paused
         self._send_command(feedback.PAUSE, int(paused))
+        self._next_command = self.clock() + self.cfg.press_retry_s
+
+    def request_stop(self) -> None:
+        """Ask the learner to end training (re-sent until it says it stopped)."""
+        self.stop_requested = True
+        self._send_command(feedback.STOP, 1)
+        self._next_command = self.clock() + self.cfg.press_retry_s
+
+    @property
+    def paused_confirmed(self) -> bool:
+        return self.learner_state == feedback.PAUSED
+
+    @property
+    def learner_stopped(self) -> bool:
+        return self.learner_state == feedback.STOPPED
+
+    def _repeat_commands(self, now: float) -> None:
+        if now < self._next_command or self.learner_state is None or self.learner_stopped:
+            return  # (a learner that never said its state cannot confirm: the first send is all)
+        self._next_command = now + self.cfg.press_retry_s
+        if self.stop_requested:
+            self._send_command(feedback.STOP, 1)
+        elif self.paused_requested != self.paused_confirmed:
+            self._send_command(feedback.PAUSE, int(self.paused_requested))
 
     def save_checkpoint(self) -> None:
         self._send_command(feedback.SAVE, 1)
@@ -317,6 +362,7 @@ class Station:
             "datagrams_sent": c.sends, "duplicate_acks": c.duplicate_acks, "none_sent": c.none_sent,
             "statuses": c.statuses, "link": self.link_state(), "link_downs": c.link_downs,
             "reconnects": c.reconnects, "bad_frames": c.bad_frames,
+            "learner_state": feedback.STATE_NAMES.get(self.learner_state, "unknown"),
         }
 
     def close(self) -> None:

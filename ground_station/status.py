@@ -16,7 +16,8 @@ from auv_sil.feedback import STATUS_FIELDS
 
 _KEYS = {"EPISODE": "episode", "STEP": "step", "EPSILON": "epsilon", "D": "d", "C": "course",
          "C_D": "desired_course", "CRS_ERR": "course_error", "RUDDER": "rudder", "REWARD": "reward",
-         "LOSS": "loss"}
+         "LOSS": "loss", "TID": "tid", "PATH_CRS": "path_course", "LOS_M": "lookahead_m"}
+_INTEGERS = ("episode", "step", "tid")
 
 
 def wrap_angle(angle: float) -> float:
@@ -40,6 +41,12 @@ class Status:
     rudder: float | None = None
     reward: float | None = None
     loss: float | None = None
+    tid: int | None = None
+    """The learner's transition id of this step (what HRWD_ACK counts in)."""
+    path_course: float | None = None
+    """Path tangent course at P."""
+    lookahead_m: float | None = None
+    """|PS|: the LOS point S lies this far ahead of P along the tangent."""
 
     @classmethod
     def from_fields(cls, time_boot_ms: int, fields: dict[str, float]) -> "Status":
@@ -49,7 +56,7 @@ class Status:
             key = _KEYS.get(name)
             if key is None or not math.isfinite(value):
                 continue
-            values[key] = int(round(value)) if key in ("episode", "step") else float(value)
+            values[key] = int(round(value)) if key in _INTEGERS else float(value)
         return cls(int(time_boot_ms), **values)
 
     @property

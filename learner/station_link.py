@@ -7,7 +7,11 @@ heartbeats at 1 Hz), or when it was never heard; then a lockstep learner stops w
 verdicts (`wait_verdict` returns at once, each step counted as a missed verdict) and trains on.
 Hearing it again (a restarted station's first heartbeat, from a new address) brings it back: the
 learner answers at that address, drops the dead one once it has been silent as long, and waits
-for verdicts again. Both transitions are logged and counted (`station_losses`, `reconnects`)."""
+for verdicts again. Both transitions are logged and counted (`station_losses`, `reconnects`).
+
+The station may ask to pause (`paused`), save (`save_requested`) or stop (`stop_requested`); the
+learner acts on them and says what it is doing with LRN_STATE (`set_state`), which the station
+waits for before it shows "paused" or quits."""
 
 from __future__ import annotations
 
@@ -59,6 +63,8 @@ class StationLink:
         self.seen: OrderedDict[tuple[int, float], int] = OrderedDict()
         self.paused = False
         self.save_requested = False
+        self.stop_requested = False  # the station's LRN_STOP, or the learner's own Ctrl-C: stop waiting
+        self.state = feedback.LEARNING  # what the learner says it is doing (LRN_STATE)
         self.refused = 0
         self.bad_frames = 0  # malformed datagrams at this endpoint
         self.last_heard: float | None = None
@@ -77,6 +83,7 @@ class StationLink:
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
             self.send(companion_heartbeat())
+            self._send_state()
         import select
         if timeout_s > 0:
             readable, _, _ = select.select([self.conn.fd], [], [], timeout_s)
@@ -126,6 +133,19 @@ class StationLink:
                 self.paused = bool(msg.value)
             elif name == feedback.SAVE:
                 self.save_requested = True
+            elif name == feedback.STOP and msg.value:
+                if not self.stop_requested:
+                    log.warning("the ground station asked to stop training")
+                self.stop_requested = True
+
+    def set_state(self, state: int) -> None:
+        """Say what the learner does now (LRN_STATE): at once when it changes, then at 1 Hz."""
+        if state != self.state:
+            self.state = state
+            self._send_state()
+
+    def _send_state(self) -> None:
+        self.send(mavlink.MAVLink_named_value_int_message(0, feedback.STATE.encode(), self.state))
 
     def resolve(self, reward: HumanReward, result: int, credited: list[tuple[int, float]],
                 step: int | None = None, episode: int | None = None) -> None:
@@ -158,7 +178,7 @@ class StationLink:
     def wait_heard(self, timeout_s: float) -> bool:
         """Wait until the station has said something (a udpin endpoint cannot send before)."""
         deadline = time.monotonic() + timeout_s
-        while self.last_heard is None and time.monotonic() < deadline:
+        while self.last_heard is None and time.monotonic() < deadline and not self.stop_requested:
             self.poll(0.1)
         return self.last_heard is not None
 
@@ -175,6 +195,8 @@ class StationLink:
         the module docstring): a dead station costs the learner at most link_timeout_s."""
         deadline = time.monotonic() + timeout_s
         while stamp not in self.verdict_times_ms:
+            if self.stop_requested:
+                return False
             now = time.monotonic()
             if not self.station_alive(now):
                 if not self._gone and self.last_heard is not None:

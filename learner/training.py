@@ -32,6 +32,7 @@ from auv_sil import feedback
 from auv_sil.config import ConfigError, dump_config
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
+from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
 from autopilot_bridge.features import state_dim
@@ -101,6 +102,8 @@ class Learner:
         self.verdicts_missed = 0
         self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
+        self.paused_s = 0.0  # vehicle time spent paused (no learning)
+        self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
         if resume:
             self._restore(load_checkpoint(run_dir / CHECKPOINT))
         else:
@@ -186,6 +189,7 @@ class Learner:
             "human_refused": self.station.refused if self.station else 0,
             "verdicts_missed": self.verdicts_missed, "link_losses": self.link_losses,
             "clock_anomalies": self.clock_anomalies,
+            "paused_s": round(self.paused_s, 2), "longest_transition_s": round(self.longest_transition_s, 3),
             "station_losses": self.station.station_losses if self.station else 0,
             "station_reconnects": self.station.reconnects if self.station else 0,
             "wall_time_s": round(time.monotonic() - started, 2),
@@ -198,6 +202,9 @@ class Learner:
             try:
                 return self.run_episode(episode)
             except LinkError as err:
+                if self.stop_requested:  # stopping anyway (the vehicle may be going too): no retry
+                    log.info("link lost while stopping (%s)", err)
+                    return None
                 log.warning("link lost (%s): learning stopped, state kept; waiting up to %gs for "
                             "the vehicle", err, self.config.link.reconnect_timeout_s)
                 self.link_losses += 1
@@ -253,16 +260,23 @@ class Learner:
         self.recorder.log_event(f"episode {episode} starts, epsilon {epsilon:.2f}")
         stats, steps, reason, t0 = EpisodeStats(), 0, None, time.monotonic()
         track = [] if episode in cfg.episode.record_trajectories else None
+        tid = -1  # the transition id of the last learning step
         while reason is None:
             if self.stop_requested:
                 return None
-            self._wait_while_paused()
+            held = self._hold_while_paused(episode, steps, tid, obs, epsilon, stats)
+            if held is not obs:  # a real-time pause: go on from where the safe controller left it
+                obs = held
+                reason = termination(obs.d, obs.finished, 0, cfg.episode, obs.breach)
+                if reason is not None:
+                    break
             action = self.agent.act(obs.state, epsilon)
             rudder = self.agent.rudder_angle_rad(action)
             next_obs = self.bridge.step(rudder)
             steps += 1
             reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
             tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL)
+            self.longest_transition_s = max(self.longest_transition_s, next_obs.time_s - obs.time_s)
             if not self.credit.record_if_possible(tid, obs.time_s, next_obs.time_s):
                 self.clock_anomalies += 1
                 if self.clock_anomalies in (1, 10, 100, 1000):  # say so, without a line per step
@@ -270,7 +284,7 @@ class Learner:
                                 "credit for it (%d such steps so far)", self.agent.steps, obs.time_s,
                                 next_obs.time_s, self.clock_anomalies)
             if self.station is not None:
-                self._talk_to_station(episode, steps, obs, rudder, next_obs.reward, epsilon, stats)
+                self._talk_to_station(episode, steps, tid, obs, rudder, next_obs.reward, epsilon, stats)
             loss = self.agent.update_if_due()
             if loss is not None:
                 stats.losses.append(loss)
@@ -299,16 +313,24 @@ class Learner:
             "wall_s": round(wall, 3), "steps_per_s": round(steps / wall, 1) if wall > 0 else 0.0,
         }
 
-    def _talk_to_station(self, episode: int, step: int, obs: Any, rudder: float, reward: float,
+    def _publish_status(self, episode: int, step: int, tid: int, obs: Any, rudder: float, reward: float,
+                        epsilon: float, stats: EpisodeStats) -> int:
+        """The step's status to the station (auv_sil/feedback.py STATUS_FIELDS); its stamp, ms."""
+        stamp_ms = self.bridge.intake.epoch_ms + round(obs.time_s * 1000)  # the vehicle's own clock
+        (pn, pe), (sn, se) = obs.point, obs.target
+        self.station.status(stamp_ms, {
+            "EPISODE": episode, "STEP": step, "EPSILON": epsilon, "D": obs.d, "C": obs.course,
+            "C_D": obs.desired_course, "CRS_ERR": obs.course_error, "RUDDER": rudder, "REWARD": reward,
+            "LOSS": stats.losses[-1] if stats.losses else 0.0, "TID": tid,
+            "PATH_CRS": math.atan2(se - pe, sn - pn), "LOS_M": math.hypot(sn - pn, se - pe)})
+        return stamp_ms
+
+    def _talk_to_station(self, episode: int, step: int, tid: int, obs: Any, rudder: float, reward: float,
                          epsilon: float, stats: EpisodeStats) -> None:
         """Publish the judged step, wait for its verdict in lockstep, credit what arrived."""
         station = self.station
-        epoch_ms = self.bridge.intake.epoch_ms  # the wire carries the vehicle's own clock
-        stamp_ms = epoch_ms + round(obs.time_s * 1000)
-        station.status(stamp_ms, {
-            "EPISODE": episode, "STEP": step, "EPSILON": epsilon, "D": obs.d, "C": obs.course,
-            "C_D": obs.desired_course, "CRS_ERR": obs.course_error, "RUDDER": rudder, "REWARD": reward,
-            "LOSS": stats.losses[-1] if stats.losses else 0.0})
+        epoch_ms = self.bridge.intake.epoch_ms
+        stamp_ms = self._publish_status(episode, step, tid, obs, rudder, reward, epsilon, stats)
         if self.bridge.lockstep and self.config.trainer.lockstep_sync and self.config.trainer.kind == "simulated":
             if not station.wait_verdict(stamp_ms, self.config.trainer.sync_timeout_s):
                 self.verdicts_missed += 1
@@ -317,6 +339,8 @@ class Learner:
         if station.save_requested:
             station.save_requested = False
             self.checkpoint()
+        if station.stop_requested:
+            self.stop_requested = True
         keep = []
         for reward_msg in station.pending:
             credit = self.credit.assign((reward_msg.stamp_ms - epoch_ms) / 1000.0)
@@ -339,18 +363,59 @@ class Learner:
                                            note=f"credited to transition {first_tid}")
         station.pending = keep
 
-    def _wait_while_paused(self) -> None:
-        while self.station is not None and self.station.paused and not self.stop_requested:
-            self.station.poll(0.1)
-            self.bridge.link.poll(0.0)
-            for reward in self.station.pending:  # nothing is being learned: say so at once
-                self.station.resolve(reward, feedback.REFUSED_NO_STEP, [])
-            self.station.pending = []
+    def _hold_while_paused(self, episode: int, step: int, tid: int, obs: Any, epsilon: float,
+                           stats: EpisodeStats) -> Any:
+        """The station's pause: no learning, no stored transition, the step count stands still.
+
+        Lockstep: no step is taken; the vehicle waits. Real time: the vehicle cannot wait, so the
+        LOS+PID baseline holds the path, and its steps go to the station as status (the console
+        keeps showing the vehicle). Presses meanwhile are refused: there is no step to credit.
+        Returns the observation to go on from: the next stored transition starts there, not
+        before the pause. A real-time hold also ends where the episode would (path end, corridor)."""
+        station = self.station
+        if station is None or not station.paused or self.stop_requested:
+            return obs
+        cfg = self.config
+        hold = None if self.bridge.lockstep else LosPid(cfg.guidance.pid_kp, cfg.guidance.pid_ki, cfg.guidance.pid_kd,
+                                                         math.radians(cfg.safety.max_rudder_deg))
+        paused_at = obs.time_s
+        station.set_state(feedback.PAUSED)
+        how = "the vehicle waits (lockstep)" if hold is None else "LOS+PID holds the path"
+        log.info("paused at episode %d step %d: no learning; %s", episode, step, how)
+        self.recorder.log_event(f"paused at episode {episode} step {step}: {how}")
+        try:
+            while station.paused and not self.stop_requested:
+                if hold is None:
+                    station.poll(0.1)
+                    self.bridge.link.poll(0.0)
+                else:
+                    rudder = hold(obs, cfg.link.control_period_s)
+                    obs = self.bridge.step(rudder)
+                    self._publish_status(episode, step, tid, obs, rudder, obs.reward, epsilon, stats)
+                    station.poll(0.0)
+                    if termination(obs.d, obs.finished, 0, cfg.episode, obs.breach) is not None:
+                        break
+                for reward in station.pending:  # nothing is being learned: say so at once
+                    station.resolve(reward, feedback.REFUSED_NO_STEP, [])
+                station.pending = []
+                if station.stop_requested:
+                    self.stop_requested = True
+        finally:
+            if not station.paused:  # (still paused at an episode's end: the next episode holds on)
+                station.set_state(feedback.LEARNING)
+        self.paused_s += obs.time_s - paused_at
+        log.info("resumed at episode %d step %d after %.1f s of vehicle time", episode, step, obs.time_s - paused_at)
+        self.recorder.log_event(f"resumed at episode {episode} step {step}")
+        return obs
 
     def request_stop(self) -> None:
         self.stop_requested = True
+        if self.station is not None:
+            self.station.stop_requested = True  # do not wait for the station any longer
 
     def close(self) -> None:
+        if self.station is not None:
+            self.station.set_state(feedback.STOPPED)  # the console may quit now
         self.recorder.close()
         self.metrics_file.close()
         if self.station is not None:
@@ -412,8 +477,8 @@ def install_signal_handlers(learner: Learner) -> None:
         log.warning("signal %d: checkpointing and stopping", signum)
         learner.request_stop()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, handler)
 
 
 __all__ = ["Learner", "evaluate", "run_name", "CheckpointError", "ConfigError", "install_signal_handlers"]

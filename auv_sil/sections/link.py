@@ -4,6 +4,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from auv_sil.config import require
+from auv_sil.connection import connection_problem
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,8 @@ class LinkConfig:
     """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
 
     def __post_init__(self) -> None:
+        problem = connection_problem(self.master)
+        require(problem is None, "master", f"{self.master!r}: {problem}")
         for key in ("system_id",):
             require(1 <= getattr(self, key) <= 255, key, "must be a MAVLink id in 1..255")
         require(0 <= self.component_id <= 255, "component_id", "must be in 0..255")

@@ -4,6 +4,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from auv_sil.config import require
+from auv_sil.connection import connection_problem
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class SimConfig:
     """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
 
     def __post_init__(self) -> None:
+        for output in self.outputs:
+            problem = connection_problem(output)
+            require(problem is None, "outputs", f"{output!r}: {problem}")
         require(0 < self.speed_factor <= 1000, "speed_factor", f"must be in (0, 1000], got {self.speed_factor}")
         require(0.005 <= self.control_period_s <= 1.0, "control_period_s", f"must be in [0.005, 1] s, got {self.control_period_s}")
         for key in ("system_id", "controller_system_id"):

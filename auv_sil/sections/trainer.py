@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from auv_sil.config import require
+from auv_sil.connection import connection_problem
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,8 @@ class TrainerConfig:
     """MAVLink 2 signing key file ('' = signing off); see auv_sil/signing.py and `auv-sil keygen`."""
 
     def __post_init__(self) -> None:
+        problem = connection_problem(self.learner_endpoint)
+        require(problem is None, "learner_endpoint", f"{self.learner_endpoint!r}: {problem}")
         require(1 <= self.station_system_id <= 255, "station_system_id", "must be in 1..255")
         require(0 <= self.station_component_id <= 255, "station_component_id", "must be in 0..255")
         require(self.connect_timeout_s >= 0, "connect_timeout_s", "must be >= 0")
