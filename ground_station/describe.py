@@ -127,7 +127,7 @@ def rudder_summary(recent: Sequence[Status]) -> str:
         return ""
     good = sum(1 for v in verdicts if v)
     bad = sum(1 for v in verdicts if v is False)
-    return (f"last {TREND_S:g} s: {good} of {len(verdicts)} steps turned toward the desired course, "
+    return (f"last {TREND_S:g} s: {good} of {len(verdicts)} steps toward the desired course, "
             f"{bad} away")
 
 

@@ -83,5 +83,5 @@ def picture(status: Status | None) -> list[str]:
     return [border, *("|" + "".join(row) + "|" for row in grid), border, _scale_bar(m_per_col), LEGEND]
 
 
-TITLE = "seen from above, path left to right (starboard side below)"
-LEGEND = "@ vehicle, its nose; .. line of sight to S; P abeam"
+TITLE = "from above: path left to right, starboard below"
+LEGEND = "@ vehicle + nose   .. line of sight to S"

@@ -153,7 +153,12 @@ class Learner:
         started = time.monotonic()
         rows = []
         try:
-            self.bridge.connect()
+            try:
+                self.bridge.connect()
+            except LinkError:
+                if not self.stop_requested:
+                    raise
+                log.info("stopped while connecting to the vehicle")  # (it may be stopping too)
             self.recorder.log_event(f"learner {self.config.agent.kind} connected "
                                     f"({'lockstep' if self.bridge.lockstep else 'real time'})")
             if self.station is not None and not self.station.wait_heard(self.config.trainer.connect_timeout_s):
