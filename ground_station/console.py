@@ -26,6 +26,7 @@ import curses
 import itertools
 import logging
 import math
+import os
 import time
 from typing import Any, Callable
 
@@ -225,6 +226,8 @@ def run_console(cfg: TrainerConfig, connection: str, on_stop=None) -> dict[str, 
     saved = root.handlers[:]
     root.handlers = [_ToMessage(console)]
     started = time.monotonic()
+    for stale in ("LINES", "COLUMNS"):  # curses would take an exported size over the terminal's own
+        os.environ.pop(stale, None)
     try:
         curses.wrapper(console.main)
     finally:

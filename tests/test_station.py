@@ -31,7 +31,8 @@ def status(stamp_ms: int, episode: int = 1, step: int = 1, d: float = 5.0, error
            rudder_deg: float = 10.0, course_deg: float = 90.0) -> Status:
     course = math.radians(course_deg)
     return Status(stamp_ms, episode, step, 0.3, d, course, course + math.radians(error_deg),
-                  math.radians(error_deg), math.radians(rudder_deg), -0.1, 0.01)
+                  math.radians(error_deg), math.radians(rudder_deg), -0.1, 0.01,
+                  tid=1000 + step, path_course=math.radians(90.0), lookahead_m=10.0)
 
 
 def random_statuses(n: int, seed: int = 1, steps_per_episode: int = 100) -> list[Status]:
@@ -172,9 +173,15 @@ def test_status_assembler_waits_for_every_field_and_drops_stragglers():
 def send_status(conn, s: Status) -> None:
     values = {"EPISODE": s.episode, "STEP": s.step, "EPSILON": s.epsilon, "D": s.d, "C": s.course,
               "C_D": s.desired_course, "CRS_ERR": s.course_error, "RUDDER": s.rudder,
-              "REWARD": s.reward, "LOSS": s.loss}
+              "REWARD": s.reward, "LOSS": s.loss, "TID": s.tid, "PATH_CRS": s.path_course,
+              "LOS_M": s.lookahead_m}
     for name, value in values.items():
         conn.mav.named_value_float_send(s.time_boot_ms, name.encode(), float(value))
+
+
+def send_state(conn, state: int) -> None:
+    """What the learner says it does (LRN_STATE)."""
+    conn.mav.named_value_int_send(0, feedback.STATE.encode(), state)
 
 
 def station_heartbeat(conn, timeout: float = 20.0):
@@ -301,20 +308,24 @@ def test_console_keys_acks_retries_and_link_loss(tmp_path):
     tmux = Tmux(cmd, tmp_path)
     try:
         station_heartbeat(conn)
-        tmux.wait("link: WAITING")
+        tmux.wait("link WAITING")
+        send_state(conn, feedback.LEARNING)
         send_status(conn, status(12340, episode=2, step=7, d=1.5, error_deg=10, rudder_deg=5, course_deg=90))
-        shown = tmux.wait("step      7")
-        for text in ("episode      2", "vehicle time     12.34 s", "d   +1.50 m", "course error  +10.0 deg",
+        shown = tmux.wait("step     7")
+        for text in ("episode    2", "vehicle time     12.34 s", "d   +1.50 m", "course error  +10.0 deg",
                      "rudder   +5.0 deg", "desired course  100.0 deg", "actual course   90.0 deg",
-                     "env reward -0.100", "epsilon 0.300", "link: UP", "g +0.8 good"):
-            assert text in shown, (text, shown)
+                     "env reward -0.100", "epsilon 0.300", "LEARNING    link UP", "g +0.8 good",
+                     "right of the path by 1.5 m", "desired course 10 deg to starboard",
+                     "rudder 5 deg to starboard: turning toward the desired course", "|------->P"):
+            assert text in shown, f"{text!r} not on screen:\n{shown}"
 
         tmux.keys("g")  # +0.8, stamped with the vehicle time on screen
         msg = next_named(conn, "NAMED_VALUE_FLOAT", feedback.HUMAN_REWARD)
         assert (msg.time_boot_ms, round(msg.value, 3)) == (12340, 0.8)
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == STATION_IDS
-        conn.mav.named_value_int_send(12340, feedback.ACK.encode(), 42)
-        tmux.wait("credited to step 42")
+        conn.mav.named_value_int_send(12340, feedback.ACK.encode(), 1007 + 1)  # TID 1007 on screen, + 1
+        shown = tmux.wait("+0.8 good         credited")
+        assert "ep   2 step     8  +0.8 good         credited" in shown  # one step number: the credited one
 
         tmux.keys("x", "z", "1", "q", "G", " ")  # unknown keys: nothing is sent, nothing breaks
         assert quiet(conn, 1.0) == []
@@ -328,7 +339,7 @@ def test_console_keys_acks_retries_and_link_loss(tmp_path):
         tmux.wait("refused: stamped time is older than the credit window")
 
         send_status(conn, status(12540, episode=2, step=9))
-        tmux.wait("step      9")
+        tmux.wait("step     9")
         tmux.keys("b")  # -0.8 never acked: three tries, then lost
         sends = [next_named(conn, "NAMED_VALUE_FLOAT", feedback.HUMAN_REWARD) for _ in range(3)]
         assert {(m.time_boot_ms, round(m.value, 3)) for m in sends} == {(12540, -0.8)}
@@ -336,27 +347,38 @@ def test_console_keys_acks_retries_and_link_loss(tmp_path):
 
         tmux.keys("p")
         assert next_named(conn, "NAMED_VALUE_INT", feedback.PAUSE).value == 1
-        tmux.wait("pause requested")
+        tmux.wait("PAUSE REQUESTED: waiting for the learner to confirm")
+        assert next_named(conn, "NAMED_VALUE_INT", feedback.PAUSE).value == 1  # re-sent: not confirmed
+        send_state(conn, feedback.PAUSED)
+        tmux.wait("PAUSED (confirmed by the learner")
+        tmux.keys("g")  # nothing is learned while paused: not sent
+        tmux.wait("presses are not sent")
         tmux.keys("p")
         assert next_named(conn, "NAMED_VALUE_INT", feedback.PAUSE).value == 0
+        tmux.wait("PAUSED: asked the learner to resume")
+        send_state(conn, feedback.LEARNING)
+        tmux.wait("LEARNING    link UP")
         tmux.keys("s")
         assert next_named(conn, "NAMED_VALUE_INT", feedback.SAVE).value == 1
 
         conn.close()  # the learner goes away
-        tmux.wait("link: DOWN", timeout=6)
+        tmux.wait("link DOWN", timeout=6)
         tmux.keys("f")  # still takes keys; the press ends up lost, shown as such
-        tmux.wait("+0.5  lost", timeout=6)
+        tmux.wait("+0.5 rather good  lost", timeout=6)
         conn = client(port, 255, 191)  # it comes back on the same port
         station_heartbeat(conn)
         send_status(conn, status(20000, episode=3, step=1))
-        tmux.wait("link: UP", timeout=6)
-        tmux.wait("episode      3")
+        tmux.wait("link UP", timeout=6)
+        tmux.wait("episode    3")
 
-        tmux.keys("Q")
+        tmux.keys("Q")  # asks the learner to stop, and quits when it says it did
+        assert next_named(conn, "NAMED_VALUE_INT", feedback.STOP).value == 1
+        tmux.wait("STOPPING: asked the learner to stop")
+        send_state(conn, feedback.STOPPED)
         shown = tmux.wait("EXIT=0")
         summary = json.loads(next(ln for ln in shown.splitlines() if ln.startswith("{")))
         assert summary["trainer"] == "human" and summary["credited"] == 1 and summary["refused"] == 1
-        assert summary["lost"] == 2 and summary["presses_sent"] == 4
+        assert summary["lost"] == 2 and summary["presses_sent"] == 4 and summary["learner_state"] == "stopped"
         assert summary["reconnects"] >= 1 and summary["link"] == "up"  # (this fake learner does not
         # heartbeat, so its quiet spells count as downs too)
     finally:
