@@ -72,16 +72,20 @@ def distance_words(recent: Sequence[Status]) -> str:
     return side(latest.d) + trend
 
 
+def _to_side(what: str, angle: float, small_deg: float, small: str) -> str:
+    """'rudder 10 deg to starboard' (angle > 0) or '... to port', or `small` below small_deg."""
+    deg = math.degrees(angle)
+    if abs(deg) < small_deg:
+        return small
+    return f"{what} {abs(deg):.0f} deg to {'starboard' if deg > 0 else 'port'}"
+
+
 def course_words(recent: Sequence[Status]) -> str:
     """'desired course 12 deg to starboard, error shrinking'."""
     error = recent[-1].heading_error
     if error is None:
         return "course error unknown"
-    error_deg = math.degrees(error)
-    if abs(error_deg) < ON_COURSE_DEG:
-        where = "on the desired course"
-    else:
-        where = f"desired course {abs(error_deg):.0f} deg to {'starboard' if error_deg > 0 else 'port'}"
+    where = _to_side("desired course", error, ON_COURSE_DEG, "on the desired course")
     rate = slope([(s.time_s, abs(math.degrees(s.heading_error))) for s in window(recent)
                   if s.heading_error is not None])
     if rate is None:
@@ -107,10 +111,7 @@ def rudder_words(recent: Sequence[Status]) -> str:
     if rudder is None:
         return "rudder unknown"
     rudder_deg = math.degrees(rudder)
-    if abs(rudder_deg) < AMIDSHIPS_DEG:
-        where = "rudder amidships"
-    else:
-        where = f"rudder {abs(rudder_deg):.0f} deg to {'starboard' if rudder_deg > 0 else 'port'}"
+    where = _to_side("rudder", rudder, AMIDSHIPS_DEG, "rudder amidships")
     if error is None:
         return where
     verdict = toward(rudder, error)
