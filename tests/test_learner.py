@@ -172,3 +172,55 @@ def test_human_reward_from_another_system_is_refused(tmp_path, sim):
     finally:
         station.stop = True
     assert station.acks and set(station.acks.values()) == {feedback.REFUSED_SENDER}
+
+
+def test_the_station_pauses_and_stops_the_learner_over_the_wire(tmp_path, sim):
+    """LRN_PAUSE is confirmed by LRN_STATE and no step is taken while paused (lockstep); LRN_STOP
+    ends training cleanly: one checkpoint, exit 0, "interrupted": true, LRN_STATE stopped."""
+    station_port = free_udp_port()
+    conn = connect(f"udpout:127.0.0.1:{station_port}", 255, 190)
+    run_dir = tmp_path / "run"
+    proc = Proc(["learn", "--config", str(CONFIGS / "line.yaml"), "--master", f"udpin:127.0.0.1:{sim}",
+                 "--agent", "dqnh", "--episodes", "50", "--run-dir", str(run_dir),
+                 "--station", f"udpin:127.0.0.1:{station_port}", "--set", "trainer.kind=human"], cwd=tmp_path)
+    seen = {"state": None, "step": None}
+
+    def listen(seconds: float, until=lambda: False) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not until():
+            conn.write(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(conn.mav))
+            msgs, _, _ = read_messages(conn)
+            for msg in msgs:
+                name = feedback.name_of(msg) if msg.get_type().startswith("NAMED_VALUE") else ""
+                if name == feedback.STATE:
+                    seen["state"] = msg.value
+                elif name == "STEP":
+                    seen["step"] = msg.value
+            time.sleep(0.01)
+
+    def command(name: str, value: int) -> None:
+        conn.write(mavlink.MAVLink_named_value_int_message(0, name.encode(), value).pack(conn.mav))
+
+    try:
+        listen(120, lambda: seen["step"] is not None and seen["step"] > 20 and seen["state"] is not None)
+        assert seen["state"] == feedback.LEARNING
+        command(feedback.PAUSE, 1)
+        listen(10, lambda: seen["state"] == feedback.PAUSED)
+        assert seen["state"] == feedback.PAUSED
+        listen(0.5)
+        paused_step = seen["step"]
+        listen(1.5)
+        assert seen["step"] == paused_step  # lockstep: not a step while paused
+        command(feedback.PAUSE, 0)
+        listen(10, lambda: seen["state"] == feedback.LEARNING and seen["step"] != paused_step)
+        assert seen["step"] != paused_step
+        command(feedback.STOP, 1)
+        listen(20, lambda: seen["state"] == feedback.STOPPED)
+        assert seen["state"] == feedback.STOPPED
+        assert proc.proc.wait(30) == 0
+    finally:
+        proc.stop()
+        conn.close()
+    out = proc.summary()
+    assert out["interrupted"] is True and out["episodes_done"] < 50
+    assert proc.stderr.count("checkpoint written") == 1
