@@ -353,8 +353,8 @@ def test_console_keys_acks_retries_and_link_loss(tmp_path):
         tmux.wait("PAUSED (confirmed by the learner")
         tmux.keys("g")  # nothing is learned while paused: not sent
         tmux.wait("presses are not sent")
-        tmux.keys("p")
-        assert next_named(conn, "NAMED_VALUE_INT", feedback.PAUSE).value == 0
+        tmux.keys("p")  # (re-sends of the pause may still be on their way: wait for the resume)
+        wait_for(conn, "NAMED_VALUE_INT", 5.0, lambda m: feedback.name_of(m) == feedback.PAUSE and m.value == 0)
         tmux.wait("PAUSED: asked the learner to resume")
         send_state(conn, feedback.LEARNING)
         tmux.wait("LEARNING    link UP")
