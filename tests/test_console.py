@@ -159,10 +159,12 @@ def test_real_time_pause_holds_the_path_and_q_stops_the_stack(tmp_path):
         term.close()
 
 
-def test_children_do_not_outlive_up_killed_with_sigkill(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGHUP])
+def test_children_do_not_outlive_up_killed_or_hung_up(tmp_path, signum):
     run_dir = tmp_path / "run"
     up = subprocess.Popen([sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIGS / "line.yaml"),
                            "--agent", "dqne", "--trainer", "none", "--lockstep", "--episodes", "50",
+                           "--set", "path.length_m=30",
                            "--gcs-port", str(free_udp_port()), "--run-dir", str(run_dir)],
                           cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -172,9 +174,9 @@ def test_children_do_not_outlive_up_killed_with_sigkill(tmp_path):
             time.sleep(0.2)
         stack = children(up.pid)
         assert len(stack) == 2
-        up.send_signal(signal.SIGKILL)
-        up.wait()
-        assert wait_gone(stack) == []  # the kernel's SIGTERM on the parent's death (PR_SET_PDEATHSIG)
+        up.send_signal(signum)  # SIGHUP: its terminal closed; SIGKILL: no chance to clean up
+        assert up.wait(30) == (0 if signum == signal.SIGHUP else -signal.SIGKILL)
+        assert wait_gone(stack) == []  # SIGKILL: the kernel's SIGTERM on the parent's death (PR_SET_PDEATHSIG)
         assert log.read_text().count("checkpoint written") == 1
     finally:
         if up.poll() is None:
