@@ -191,15 +191,8 @@ def _up_parser(sub: Any) -> None:
 def run_up(args: argparse.Namespace) -> dict[str, Any]:
     from pathlib import Path
 
-    from auv_sil.launcher import run_up as up
-    from learner.training import run_name
-
     if args.episodes < 1:
         raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
-    config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
-    needs_terminal(args.trainer)
-    lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
-    run_dir = Path(args.run_dir or Path("runs") / run_name(config))
     if args.resume and not args.run_dir:
         raise BadInput("--resume needs --run-dir")
     ports = None
@@ -212,6 +205,14 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     for flag, port in (("--gcs-port", args.gcs_port), *(("--ports", p) for p in ports or ())):
         if not 1 <= port <= 65535:
             raise BadInput(f"{flag}: port {port} is out of range (1..65535)")
+    config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
+    needs_terminal(args.trainer)
+
+    from auv_sil.launcher import run_up as up
+    from learner.training import run_name  # (torch: seconds; after the checks of what the user typed)
+
+    lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
+    run_dir = Path(args.run_dir or Path("runs") / run_name(config))
     recording_args = []
     if args.viewer:
         from auv_sil.recording import spawn_viewer
