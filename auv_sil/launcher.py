@@ -31,8 +31,10 @@ log = logging.getLogger("auv_sil.up")
 
 PARENT_ENV = "AUV_SIL_PARENT_PID"
 """Set by `Stack.start` in a child's environment: the pid the child must not outlive."""
-STOP_TIMEOUT_S = 4.5
-"""Stopping the stack: SIGINT, then SIGKILL for whatever still runs this long after."""
+STOP_TIMEOUT_S = 10.0
+"""Stopping the stack: SIGINT, then SIGKILL for whatever still runs this long after. A safety net:
+the learner ends its step, checkpoints and exits in 1-3 s even on a loaded machine, and killing it
+sooner could cost the checkpoint."""
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
