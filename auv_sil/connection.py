@@ -53,8 +53,9 @@ def _host_port_problem(rest: str, listen: bool) -> str | None:
         return f"{rest!r} has no port (HOST:PORT)"
     if not port.isdigit():
         return f"port {port!r} is not a number"
-    if not 1 <= int(port) <= 65535:
-        return f"port {int(port)} is out of range (1..65535)"
+    lowest = 0 if listen else 1  # listening on port 0: any free port (the gym env does)
+    if not lowest <= int(port) <= 65535:
+        return f"port {int(port)} is out of range ({lowest}..65535)"
     if not host and not listen:
         return "no host to send to (HOST:PORT)"
     if host and not _HOST.fullmatch(host):

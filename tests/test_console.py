@@ -215,7 +215,7 @@ def test_the_human_console_without_a_terminal_exits_2(command):
 
 def test_connection_strings_pymavlink_would_misread_are_named():
     for good in ("udpin:0.0.0.0:14550", "udpin::14550", "udpout:127.0.0.1:14540", "tcp:localhost:5760",
-                 "tcpin:0.0.0.0:5760", "udp:127.0.0.1:14550", "/dev/ttyUSB0,57600", "/dev/ttyACM0", "COM3,115200",
+                 "tcpin:0.0.0.0:5760", "udp:127.0.0.1:14550", "udpin:127.0.0.1:0", "/dev/ttyUSB0,57600", "/dev/ttyACM0", "COM3,115200",
                  "mcast:", "udpbcast:192.168.1.255:14550"):
         assert connection_problem(good) is None, good
     for bad in ("", "127.0.0.1:14560", "udpout:127.0.0.1:0", "udpout:127.0.0.1:65536", "udpin:host",
