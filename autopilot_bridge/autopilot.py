@@ -7,7 +7,7 @@ vehicle's own words, its STATUSTEXT):
    RC ranges, RC_OVERRIDE_TIME, MAV_GCS_SYSID, failsafes) and use them: the PWM mapping from the
    vehicle's own ranges; a refusal when the vehicle ignores our system id; a loud warning, or a
    refusal unless `safety.allow_unsafe_failsafe`, when losing the learner would leave it moving.
-2. Put it in a mode the profile needs (Rover MANUAL; Sub MANUAL or STABILIZE), confirmed by its
+2. Put it in the mode the profile needs (Rover MANUAL; Sub STABILIZE), confirmed by its
    heartbeat.
 3. Wait until it is ready: an EKF origin (GPS_GLOBAL_ORIGIN), a position fix, its own EKF
    using an absolute position (EKF_STATUS_REPORT; ArduSub arms before it uses GPS, and its
@@ -25,7 +25,7 @@ from typing import Any
 
 from auv_sil.mav import mavlink
 from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
-from autopilot_bridge.profiles import OutputProfile, gcs_sysid
+from autopilot_bridge.profiles import SAFE, UNSAFE, OutputProfile, gcs_sysid
 
 log = logging.getLogger("autopilot_bridge.autopilot")
 
@@ -87,12 +87,11 @@ def take_control(link: VehicleLink, profile: OutputProfile, readiness: Readiness
     deadline = started + timeout_s
     params = link.read_parameters(profile.parameter_names())
     check_parameters(link, profile, params)
-    safe, failsafe = profile.failsafe(params)
-    if not safe and not allow_unsafe_failsafe:
+    verdict, failsafe = profile.failsafe(params)
+    if verdict == UNSAFE and not allow_unsafe_failsafe:
         raise VehicleRefused(f"refusing to drive {profile.autopilot}: {failsafe}")
     if failsafe:
-        (log.info if safe and "no GCS failsafe" not in failsafe else log.warning)(
-            "if the learner dies: %s", failsafe)
+        (log.info if verdict == SAFE else log.warning)("if the learner dies: %s", failsafe)
     profile.neutral()
     set_mode(link, profile, deadline)
     arm_when_ready(link, profile, readiness, deadline, started)
@@ -124,9 +123,9 @@ def check_parameters(link: VehicleLink, profile: OutputProfile, params: dict[str
 
 def set_mode(link: VehicleLink, profile: OutputProfile, deadline: float) -> None:
     """Put the vehicle in a mode the profile needs, confirmed by its heartbeat."""
-    if not profile.modes or link.vehicle_mode in profile.modes:
+    if profile.mode is None or link.vehicle_mode == profile.mode[0]:
         return
-    mode, name = next(iter(profile.modes.items()))
+    mode, name = profile.mode
     log.info("%s is in mode %s: switching to %s", profile.autopilot, link.vehicle_mode, name)
     since = time.monotonic()
     ack = link.command(mavlink.MAV_CMD_DO_SET_MODE, [mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode])
@@ -159,7 +158,7 @@ def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readine
         missing = readiness.missing()
         if missing is None:
             since = time.monotonic()
-            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], on_message=None)
+            ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
             if ack.result == mavlink.MAV_RESULT_ACCEPTED and _confirmed_armed(link, profile):
                 log.info("%s armed after %.0f s", profile.autopilot, time.monotonic() - started)
                 return
