@@ -10,8 +10,8 @@ with `rerun.experimental.ViewerClient`: once everything is loaded the time curso
 `--time` seconds of sim time (default: 40 s before the end of the run, late in the last
 episode), then the viewer saves what it shows.
 
-console.png: the trainer's console (auv-sil station --trainer human) is captured by its own
-script (ground_station); see SHOTS below.
+The trainer's console is captured by its own script, docs/make_console_screenshot.py (tmux
+capture-pane text, written into README.md and docs/console.txt); see SHOTS below.
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def wait_loaded(client, timeout_s: float = 600.0):
 
 SHOTS = {
     "scene": "docs/img/scene.png: the scene late in the README's 20-episode run (this script)",
-    "console": "docs/img/console.png: the trainer's console (made by the console's own script)",
+    "console": "docs/console.txt and README.md: the trainer's console (docs/make_console_screenshot.py)",
 }
 
 
