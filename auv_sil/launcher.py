@@ -205,6 +205,14 @@ class Firmware:
     """Where the physics listens (ArduPilot's default for `--model JSON:127.0.0.1`)."""
     master: str = "tcp:127.0.0.1:5760"
     """The firmware's MAVLink port (SERIAL0), where the learner connects."""
+    cruise_thrust: float | None = None
+    """profile.thrust for the learner: the throttle that holds our vehicle's cruise speed
+    (vehicle.propeller_cruise_rpm / propeller_max_rpm); None: the profile's own default."""
+
+    def learner_overrides(self) -> list[str]:
+        """What the learner needs to drive the firmware (before the user's --set, which win)."""
+        thrust = [] if self.cruise_thrust is None else ["--set", f"profile.thrust={self.cruise_thrust:g}"]
+        return ["--set", "profile.name=ardupilot-rover", *thrust]
 
     def command(self, speedup: float) -> list[str]:
         host = self.json_address.rpartition(":")[0]
@@ -268,7 +276,7 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
     try:
         sim, master = start_vehicle(stack, common, rec, lockstep, speed, learner_port, gcs_port, firmware)
         if not stack.interrupted:
-            profile = ["--set", "profile.name=ardupilot-rover"] if firmware else []  # before the user's --set
+            profile = firmware.learner_overrides() if firmware else []
             learner = stack.start("learner", [
                 "learn", *profile, *common, *rec, "--agent", agent, "--episodes", str(episodes),
                 *(["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]),
