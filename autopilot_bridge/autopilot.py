@@ -118,7 +118,8 @@ def check_parameters(link: VehicleLink, profile: OutputProfile, params: dict[str
         profile.adopt(params)
     except ValueError as err:
         raise VehicleRefused(f"{profile.autopilot}: {err}") from None
-    log.info("%s: steering %s, throttle %s", profile.autopilot, profile.steering, profile.throttle)
+    log.info("%s: steering %s, throttle %s, thrust %.2f", profile.autopilot, profile.steering,
+             profile.throttle, profile.cruise_thrust)
 
 
 def set_mode(link: VehicleLink, profile: OutputProfile, deadline: float) -> None:

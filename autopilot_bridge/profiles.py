@@ -203,7 +203,8 @@ class ArduRoverProfile(RcOverrideProfile):
 
     def _channel_params(self) -> tuple[str, ...]:
         return tuple(f"RC{ch}_{what}" for ch in (self.cfg.rc_channel, self.cfg.throttle_channel)
-                     for what in ("MIN", "TRIM", "MAX", "REVERSED")) + (f"RC{self.cfg.throttle_channel}_DZ",)
+                     for what in ("MIN", "TRIM", "MAX", "REVERSED")) + (f"RC{self.cfg.throttle_channel}_DZ",
+                                                                        "CRUISE_SPEED", "CRUISE_THROTTLE")
 
     def parameter_names(self) -> tuple[str, ...]:
         return self._channel_params() + ARDUPILOT_GCS_PARAMS + ("RC_OVERRIDE_TIME", "FS_TIMEOUT", "FS_ACTION")
@@ -221,6 +222,11 @@ class ArduRoverProfile(RcOverrideProfile):
         self.steering = channel_range(c.rc_channel, self.steering, bool(_param(params, f"RC{c.rc_channel}_REVERSED", 0)))
         self.throttle = channel_range(c.throttle_channel, self.throttle,
                                       bool(_param(params, f"RC{c.throttle_channel}_REVERSED", 0)))
+        cruise_speed, cruise_throttle = params.get("CRUISE_SPEED"), params.get("CRUISE_THROTTLE")
+        if c.thrust is None and cruise_speed and cruise_throttle:
+            # the vehicle's own statement of its speed at a throttle (ArduRover's speed controller
+            # is tuned from it): scaled to the speed we want, a boat's drag being ~linear at low speed
+            self.cruise_thrust = min(1.0, cruise_throttle / 100.0 * c.cruise_speed_m_s / cruise_speed)
         dead_zone = _param(params, f"RC{c.throttle_channel}_DZ", 0)
         offset = abs(self.throttle.of(self.cruise_thrust) - self.throttle.trim)
         if self.cruise_thrust > 0 and offset <= dead_zone:

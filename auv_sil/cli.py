@@ -283,10 +283,11 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
 
     lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
-    if firmware is not None:  # the firmware flies our REMUS: its cruise throttle, not a fast boat's
+    if firmware is not None:  # the firmware flies our REMUS: its cruise, not a fast boat's
         from dataclasses import replace
 
-        firmware = replace(firmware, cruise_thrust=config.vehicle.propeller_cruise_rpm / config.vehicle.propeller_max_rpm)
+        v = config.vehicle
+        firmware = replace(firmware, cruise=(v.cruise_speed, 100.0 * v.propeller_cruise_rpm / v.propeller_max_rpm))
     recording_args = []
     if args.viewer:
         from auv_sil.recording import spawn_viewer

@@ -205,19 +205,24 @@ class Firmware:
     """Where the physics listens (ArduPilot's default for `--model JSON:127.0.0.1`)."""
     master: str = "tcp:127.0.0.1:5760"
     """The firmware's MAVLink port (SERIAL0), where the learner connects."""
-    cruise_thrust: float | None = None
-    """profile.thrust for the learner: the throttle that holds our vehicle's cruise speed
-    (vehicle.propeller_cruise_rpm / propeller_max_rpm); None: the profile's own default."""
+    cruise: tuple[float, float] | None = None
+    """(speed m/s, throttle %) of our vehicle's cruise, told to the firmware as its CRUISE_SPEED
+    and CRUISE_THROTTLE (a parameter file after `defaults`), as a team sets them for its boat:
+    the learner reads them like any ArduRover's and chooses its thrust from them."""
 
     def learner_overrides(self) -> list[str]:
         """What the learner needs to drive the firmware (before the user's --set, which win)."""
-        thrust = [] if self.cruise_thrust is None else ["--set", f"profile.thrust={self.cruise_thrust:g}"]
-        return ["--set", "profile.name=ardupilot-rover", *thrust]
+        return ["--set", "profile.name=ardupilot-rover"]
 
-    def command(self, speedup: float) -> list[str]:
+    def command(self, speedup: float, workdir: Path) -> list[str]:
         host = self.json_address.rpartition(":")[0]
+        defaults = self.defaults
+        if self.cruise is not None:
+            cruise = workdir / "auv-sil-vehicle.parm"
+            cruise.write_text(f"CRUISE_SPEED {self.cruise[0]:g}\nCRUISE_THROTTLE {self.cruise[1]:g}\n")
+            defaults = f"{defaults},{cruise}"
         return ["timeout", str(int(self.timeout_s)), str(self.binary), "--model", f"JSON:{host}",
-                "--speedup", f"{speedup:g}", "--defaults", self.defaults, "-I0"]
+                "--speedup", f"{speedup:g}", "--defaults", defaults, "-I0"]
 
 
 def start_vehicle(stack: Stack, common: list[str], rec: list[str], lockstep: bool, speed: float | None,
@@ -239,7 +244,7 @@ def start_vehicle(stack: Stack, common: list[str], rec: list[str], lockstep: boo
     stack.wait_healthy(sim, "ArduPilot JSON physics up")
     workdir = stack.run_dir / "firmware"
     workdir.mkdir(parents=True, exist_ok=True)
-    fw = stack.start_command("firmware", firmware.command(speed or 1.0), cwd=workdir)
+    fw = stack.start_command("firmware", firmware.command(speed or 1.0, workdir), cwd=workdir)
     stack.wait_healthy(fw, "Waiting for connection")  # it boots when the learner connects
     print(f"auv-sil up: firmware {firmware.binary} on {firmware.master} (its log: {fw.log_path})",
           file=sys.stderr, flush=True)

@@ -82,7 +82,7 @@ def main() -> int:
     stack = Stack(work)  # logs in work/logs; stopped by pid: SIGINT, then kill
     sim = stack.start("sim", ["sim", "--ardupilot-json", firmware.json_address])
     stack.wait_healthy(sim, "ArduPilot JSON physics up")
-    fw = stack.start_command("firmware", firmware.command(args.speedup), cwd=work / "firmware")
+    fw = stack.start_command("firmware", firmware.command(args.speedup, work / "firmware"), cwd=work / "firmware")
     result: dict = {"speedup": args.speedup}
     seen: dict = {}
     texts: list[str] = []

@@ -68,6 +68,21 @@ def test_rover_throttle_is_neutral_until_engaged_and_on_release():
     assert released.chan2_raw == 65535  # other channels left alone
 
 
+def test_rover_thrust_follows_the_vehicles_own_cruise_parameters():
+    """Unset, the thrust is the vehicle's CRUISE_THROTTLE at CRUISE_SPEED scaled to 1.5 m/s:
+    SITL's rover.parm (30 % at 5 m/s) gives 0.09; our REMUS under the firmware (75 % at 1.5 m/s)
+    0.75; without them the profile's 0.08; a set profile.thrust wins."""
+    cases = [({}, 0.08), ({"CRUISE_SPEED": 5, "CRUISE_THROTTLE": 30}, 0.09),
+             ({"CRUISE_SPEED": 1.5, "CRUISE_THROTTLE": 75}, 0.75)]
+    for extra, thrust in cases:
+        profile, _ = rover()
+        profile.adopt({**ROVER_PARM, **extra})
+        assert profile.cruise_thrust == pytest.approx(thrust)
+    profile, _ = rover("profile.thrust=0.3")
+    profile.adopt({**ROVER_PARM, "CRUISE_SPEED": 5, "CRUISE_THROTTLE": 30})
+    assert profile.cruise_thrust == 0.3
+
+
 def test_a_thrust_inside_the_throttle_dead_zone_is_refused_naming_it():
     profile, _ = rover("profile.thrust=0.05")
     with pytest.raises(ValueError, match=r"RC3_DZ=30"):

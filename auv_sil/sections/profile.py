@@ -32,12 +32,13 @@ class ProfileConfig:
     """Constant forward thrust while steering, as a fraction of full forward (the paper's AUV runs
     at constant speed): ardupilot-rover throttle PWM = trim + thrust * (max - trim) on
     `throttle_channel`; ardusub MANUAL_CONTROL x = thrust * 1000. Neutral until armed, on release
-    and on every exit. None: the profile's default, which moves ArduPilot's SITL vehicles at a
-    REMUS-like pace (measured, README "On a real ArduPilot vehicle"): ardupilot-rover 0.08 (the
-    motorboat at 1.4 m/s; 0.1: 2.0, 0.15: 3.0 m/s; 0.06 is inside RC3_DZ and does not move it),
-    ardusub 1.0 (1.0 m/s in STABILIZE). Not used by sim and px4 (their vehicle holds its own
-    speed).
-    """
+    and on every exit. None: ardupilot-rover takes it from the vehicle's own CRUISE_THROTTLE (%)
+    at CRUISE_SPEED, scaled to `cruise_speed_m_s` (SITL's rover.parm, 30 % at 5 m/s: 0.09, the
+    motorboat at ~1.7 m/s), or 0.08 when the vehicle does not report them; ardusub 1.0 (1.0 m/s
+    in STABILIZE on SITL). Measured: README "On a real ArduPilot vehicle". Not used by sim and px4
+    (their vehicle holds its own speed)."""
+    cruise_speed_m_s: float = 1.5
+    """ardupilot-rover with `thrust` unset: the speed its thrust is chosen for (the paper's AUV)."""
     throttle_channel: int = 3
     """Throttle RC channel (ArduPilot Rover: 3)."""
     throttle_pwm_min: int = 1100
@@ -56,5 +57,6 @@ class ProfileConfig:
         require(800 <= self.throttle_pwm_min <= self.throttle_pwm_trim < self.throttle_pwm_max <= 2200,
                 "throttle_pwm_trim", "need 800 <= throttle_pwm_min <= throttle_pwm_trim < throttle_pwm_max <= 2200")
         require(2 < self.resend_hz <= 50, "resend_hz", f"must be in (2, 50] Hz, got {self.resend_hz}")
+        require(0 < self.cruise_speed_m_s <= 10, "cruise_speed_m_s", "must be in (0, 10] m/s")
         require(self.thrust is None or 0 <= self.thrust <= 1, "thrust",
                 f"must be in [0, 1] (fraction of full forward), got {self.thrust}")
