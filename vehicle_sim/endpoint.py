@@ -483,11 +483,13 @@ class VehicleEndpoint:
         uint16 = 0xFFFF  # SYS_STATUS errors_count* are uint16: saturate, never overflow the packer
         self.telemetry.error_counts = (min(uint16, self.counters["bad_datagram"] + self.counters["parser_error"]),
                                        min(uint16, refused), min(uint16, self.counters["failsafe"]), 0)
-        current = dict(self.counters)
-        if current == self._reported_counters:
+        # only counts that are not zero (reading a counter above creates it at 0), and only when
+        # they changed: an episode reset alone is not bad input
+        bad = {k: v for k, v in self.counters.items()
+               if v and (k in REFUSED_COUNTERS or k in ("bad_datagram", "parser_error"))}
+        if bad == self._reported_counters:
             return
-        self._reported_counters = current
-        bad = {k: v for k, v in current.items() if k in REFUSED_COUNTERS or k in ("bad_datagram", "parser_error")}
+        self._reported_counters = bad
         if bad:
             summary = " ".join(f"{k}={v}" for k, v in sorted(bad.items()))
             log.warning("input refused or malformed: %s", summary)
