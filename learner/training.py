@@ -86,6 +86,7 @@ class Learner:
         self.verdicts_missed = 0
         self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
+        self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
         if resume:
@@ -110,6 +111,12 @@ class Learner:
 
     # ----------------------------------------------------------------- checkpoints
     def checkpoint(self) -> None:
+        """Write the checkpoint, unless the one on disk already holds this state (the periodic
+        one of the last episode, then the final one: one file, one event)."""
+        state = (self.episode, self.agent.steps, self.agent.updates)
+        if state == self._checkpointed and (self.run_dir / CHECKPOINT).exists():
+            return
+        self._checkpointed = state
         checkpoints.write(self.run_dir / CHECKPOINT, checkpoints.snapshot(
             self.config, self.episode, self.agent, self.credit, self.start_rng))
         log.info("checkpoint written after episode %d", self.episode)
