@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import Any, Callable
 
 from auv_sil.mav import mavlink
 from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused
@@ -134,12 +134,9 @@ def set_mode(link: VehicleLink, profile: OutputProfile, deadline: float) -> None
         link.poll(0.2)
         raise VehicleRefused(f"{profile.autopilot} refused mode {name} (custom mode {mode})"
                              + link.reason_since(since))
-    while link.vehicle_mode != mode:
-        if time.monotonic() > min(deadline, since + 5.0):
-            raise VehicleRefused(f"{profile.autopilot} accepted mode {name} but its heartbeat still says "
-                                 f"custom mode {link.vehicle_mode}" + link.reason_since(since))
-        link.poll(0.1)
-        profile.keepalive()
+    if not _hold_until(link, profile, lambda: link.vehicle_mode == mode, min(deadline, since + 5.0)):
+        raise VehicleRefused(f"{profile.autopilot} accepted mode {name} but its heartbeat still says "
+                             f"custom mode {link.vehicle_mode}" + link.reason_since(since))
 
 
 def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readiness,
@@ -160,7 +157,8 @@ def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readine
         if missing is None:
             since = time.monotonic()
             ack = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0])
-            if ack.result == mavlink.MAV_RESULT_ACCEPTED and _confirmed_armed(link, profile):
+            if ack.result == mavlink.MAV_RESULT_ACCEPTED and _hold_until(
+                    link, profile, lambda: bool(link.vehicle_armed), time.monotonic() + 3.0):
                 log.info("%s armed after %.0f s", profile.autopilot, time.monotonic() - started)
                 return
             link.poll(0.3)  # its reason follows the ack
@@ -179,9 +177,10 @@ def arm_when_ready(link: VehicleLink, profile: OutputProfile, readiness: Readine
                 raise LinkError("link lost while waiting for the vehicle to be ready")
 
 
-def _confirmed_armed(link: VehicleLink, profile: OutputProfile, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not link.vehicle_armed:
+def _hold_until(link: VehicleLink, profile: OutputProfile, condition: Callable[[], bool],
+                deadline: float) -> bool:
+    """Poll the link, outputs held, until condition() (True) or the monotonic deadline (False)."""
+    while not condition():
         if time.monotonic() > deadline:
             return False
         link.poll(0.1)

@@ -323,10 +323,12 @@ class VehicleLink:
                         found[name] = float(msg.param_value)
         return found
 
-    def set_message_interval(self, msg_id: int, rate_hz: float) -> None:
-        interval_us = -1 if rate_hz <= 0 else 1e6 / rate_hz
-        self.command_ok(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, interval_us],
-                        f"SET_MESSAGE_INTERVAL({msg_id})")
+    def set_message_interval(self, msg_id: int, rate_hz: float, required: bool = True) -> Any:
+        """Ask for a stream; a refusal raises when `required`, else is returned (the ack)."""
+        params = [msg_id, -1 if rate_hz <= 0 else 1e6 / rate_hz]
+        if required:
+            return self.command_ok(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params, f"SET_MESSAGE_INTERVAL({msg_id})")
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, params)
 
     def request_streams(self, optional: tuple[tuple[int, float], ...] = ()) -> None:
         """Ask for the streams the bridge needs at the configured rates; then for the optional
@@ -338,7 +340,7 @@ class VehicleLink:
                            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, cfg.position_hz)):
             self.set_message_interval(msg_id, hz)
         for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SIM_STATE, cfg.sim_state_hz),) + optional:
-            ack = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [msg_id, -1 if hz <= 0 else 1e6 / hz])
+            ack = self.set_message_interval(msg_id, hz, required=False)
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 log.info("the vehicle does not stream message %d (%s)", msg_id, result_name(ack.result))
 
