@@ -37,6 +37,25 @@ def environment_reward(desired_course: float, course: float, distance: float) ->
             + 0.1 * 2.0 ** (2.0 - abs(distance) / 10.0))
 
 
+STATE_SCALE = {"d": 10.0, "c": 1.0, "k": 1.0, "c_d": 1.0, "yaw_rate": 0.1, "rudder": 0.35}
+"""Typical magnitude of each state component (m, rad, -, rad, rad/s, rad): 10 m is the LOS
+lookahead, 0.1 rad/s about the REMUS's yaw rate at full rudder (16 m radius at 1.5 m/s), 0.35 rad
+the 20 deg rudder limit. The agent's `normalise_state` divides by these."""
+
+
+def state_names(task: str, extended: bool = False) -> list[str]:
+    """The components of `rl_state`, in order (keys of STATE_SCALE)."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r} (known: {', '.join(TASKS)})")
+    names = ["d", "c", "k", "c_d"] if task == "sinusoid" else ["d", "c"]
+    return names + (["yaw_rate", "rudder"] if extended else [])
+
+
+def state_scale(task: str, extended: bool = False) -> list[float]:
+    """STATE_SCALE for each component of `rl_state`."""
+    return [STATE_SCALE[name] for name in state_names(task, extended)]
+
+
 def state_dim(task: str, extended: bool = False) -> int:
     """Length of `rl_state` for `task` (line|sinusoid|waypoints)."""
     try:

@@ -355,7 +355,9 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="1 seed, 4 short episodes per task (or per ablation level): the CI preset")
     p.add_argument("--tasks", nargs="+", default=["line", "sinusoid"], choices=["line", "sinusoid"])
     p.add_argument("--agents", nargs="+", default=["dqne", "dqnh", "dqnhe"], choices=["dqne", "dqnh", "dqnhe"])
-    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--seeds", type=int, default=10, help="how many seeds (from --first-seed on)")
+    p.add_argument("--first-seed", type=int, default=0, metavar="N",
+                   help="seeds N .. N + seeds - 1 (results are reported on 0-9; tune on 100-109)")
     p.add_argument("--episodes-line", type=int, default=50)
     p.add_argument("--episodes-sinusoid", type=int, default=100)
     p.add_argument("--eval-every", type=int, default=5, help="greedy evaluation period (episodes)")
@@ -385,6 +387,8 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
     for name in ("seeds", "episodes_line", "episodes_sinusoid", "eval_every", "workers"):
         if getattr(args, name) < 1:
             raise BadInput(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if not 0 <= args.first_seed < 2**24:  # episode.seed * 100_003 + episode travels as a float
+        raise BadInput(f"--first-seed must be in [0, 2^24), got {args.first_seed}")
     out = Path(args.out)
     if args.quick and args.ablation:
         plan = ablation_plan(out, args.ablation, 1, 4, eval_every=2)
@@ -394,10 +398,11 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
         plan.jobs = [replace(j, overrides=("path.length_m=40",)) for j in plan.jobs]
         plan.baseline_episodes = 1
     elif args.ablation:
-        plan = ablation_plan(out, args.ablation, args.seeds, args.episodes_line, args.eval_every)
+        plan = ablation_plan(out, args.ablation, args.seeds, args.episodes_line, args.eval_every, args.first_seed)
     else:
         plan = paper_plan(out, args.tasks, args.agents, args.seeds,
-                          {"line": args.episodes_line, "sinusoid": args.episodes_sinusoid}, args.eval_every)
+                          {"line": args.episodes_line, "sinusoid": args.episodes_sinusoid}, args.eval_every,
+                          args.first_seed)
     if not args.progress_every > 0:
         raise BadInput(f"--progress-every must be > 0 s, got {args.progress_every}")
     try:

@@ -225,7 +225,18 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         name: build_section(cls, data.get(name, {}), override_source.get(name, source), name)
         for name, cls in sections.items()
     }
-    return config_class()(**built)
+    return config_class()(**_with_preset_state(built))
+
+
+def _with_preset_state(built: dict[str, Any]) -> dict[str, Any]:
+    """guidance.extended_state from agent.preset where the config leaves it unset: the one
+    preset-controlled key outside the agent section (the bridge builds the state)."""
+    from auv_sil.sections.agent import EXTENDED_STATE
+
+    guidance = built["guidance"]
+    if guidance.extended_state is None:
+        built["guidance"] = dataclasses.replace(guidance, extended_state=EXTENDED_STATE[built["agent"].preset])
+    return built
 
 
 def config_to_dict(config: Any) -> dict[str, dict[str, Any]]:

@@ -180,9 +180,17 @@ def clip_global_norm(grads: Params, flat_grad: np.ndarray, max_norm: float) -> N
 class DQNAgent:
     """A DQN agent over `state_dim`-dimensional states and the config's rudder action set."""
 
-    def __init__(self, cfg: AgentConfig, state_dim: int):
+    def __init__(self, cfg: AgentConfig, state_dim: int, state_scale: Any = None):
+        """`state_scale`: the typical magnitude of each state component (the learner passes
+        `features.state_scale`); with `cfg.normalise_state` the network sees state / state_scale.
+        None: the state is taken as already scaled."""
         self.cfg = cfg = cfg.resolved()
         self.state_dim = state_dim
+        self.input_scale: np.ndarray | None = None  # multiplies the state on its way into the network
+        if cfg.normalise_state and state_scale is not None:
+            if len(state_scale) != state_dim or not all(v > 0 for v in state_scale):
+                raise ValueError(f"state_scale must be {state_dim} positive numbers, got {state_scale!r}")
+            self.input_scale = (1.0 / np.asarray(state_scale, dtype=np.float32)).astype(np.float32)
         self.n_actions = len(cfg.rudder_actions_deg)
         self.reward_source = cfg.reward_source
 
@@ -220,9 +228,14 @@ class DQNAgent:
 
     # ---- acting ---------------------------------------------------------------------------
 
+    def network_input(self, states: Any) -> np.ndarray:
+        """States (raw SI, as stored in replay) as the network sees them."""
+        states = np.asarray(states, dtype=np.float32)
+        return states if self.input_scale is None else states * self.input_scale
+
     def q_values(self, state: Any) -> np.ndarray:
         """Q-values of one state (n_actions,) or a batch (n, n_actions), current weights."""
-        return forward(self.params, np.asarray(state, dtype=np.float32))
+        return forward(self.params, self.network_input(state))
 
     def greedy_action(self, state: Any) -> int:
         """The action with the largest Q-value (evaluation)."""
@@ -272,16 +285,17 @@ class DQNAgent:
             return None
         batch = self.replay.sample(cfg.batch_size, self.reward_source)
 
+        states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array
-        next_q_target = forward(self.target_params, batch.next_states)
+        next_q_target = forward(self.target_params, next_states)
         if cfg.double_dqn:  # online network picks a', target network values it
-            picked = self._batch_offsets + forward(self.params, batch.next_states).argmax(axis=1)
+            picked = self._batch_offsets + forward(self.params, next_states).argmax(axis=1)
             next_value = next_q_target.ravel()[picked]
         else:
             next_value = next_q_target.max(axis=1)
         td_target = batch.rewards + cfg.gamma * next_value * (1.0 - batch.dones)
 
-        q, inputs = forward_keeping_inputs(self.params, batch.states)
+        q, inputs = forward_keeping_inputs(self.params, states)
         q_taken = q.ravel()[taken]
         error = q_taken - td_target
         grad_q = np.zeros_like(q)
@@ -301,9 +315,22 @@ class DQNAgent:
         self.updates += 1
 
         if self.updates % cfg.target_update_steps == 0:
-            self.target_params = copy_params(self.params)
+            self._update_target()
         self.last_q_mean = float(q_taken.mean())
         return loss
+
+    def _update_target(self) -> None:
+        """target <- tau * online + (1 - tau) * target: a hard copy at tau 1 (bit-exact), Polyak
+        averaging below."""
+        tau = self.cfg.target_tau
+        if tau >= 1.0:
+            self.target_params = copy_params(self.params)
+            return
+        keep = np.float32(1.0 - tau)
+        for (W_t, b_t), (W, b) in zip(self.target_params, self.params):
+            for target, online in ((W_t, W), (b_t, b)):
+                target *= keep
+                target += np.float32(tau) * online
 
     # ---- checkpoints ----------------------------------------------------------------------
 

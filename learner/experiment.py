@@ -453,8 +453,10 @@ def _save(fig: Any, path: Path) -> Path:
 
 # ----------------------------------------------------------------- presets
 def paper_plan(out: Path, tasks: list[str], agents: list[str], seeds: int, episodes: dict[str, int],
-               eval_every: int) -> Plan:
-    jobs = [Job(task, agent, seed, episodes[task]) for task in tasks for agent in agents for seed in range(seeds)]
+               eval_every: int, first_seed: int = 0) -> Plan:
+    """tasks x agents x seeds first_seed .. first_seed + seeds - 1."""
+    jobs = [Job(task, agent, seed, episodes[task]) for task in tasks for agent in agents
+            for seed in range(first_seed, first_seed + seeds)]
     return Plan(out, jobs, eval_every, baseline_episodes=5)
 
 
@@ -466,12 +468,12 @@ ABLATIONS: dict[str, tuple[str, list[Any]]] = {
 }
 
 
-def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: int) -> Plan:
+def ablation_plan(out: Path, name: str, seeds: int, episodes: int, eval_every: int, first_seed: int = 0) -> Plan:
     """DQNHE on the line at each level of one ablation, or of every one (name "all": one table,
     a figure per ablation)."""
     names = sorted(ABLATIONS) if name == "all" else [name]
     jobs = [Job("line", "dqnhe", seed, episodes, (f"{ABLATIONS[n][0]}={v}",), f"{n}={v}")
-            for n in names for v in ABLATIONS[n][1] for seed in range(seeds)]
+            for n in names for v in ABLATIONS[n][1] for seed in range(first_seed, first_seed + seeds)]
     return Plan(out, jobs, eval_every, baseline_episodes=0)
 
 

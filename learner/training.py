@@ -34,11 +34,11 @@ from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
-from autopilot_bridge.features import state_dim
+from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
-from learner.dqn import DQNAgent
+from learner.dqn import DQNAgent, copy_params, forward
 from learner.station_link import StationLink
 
 log = logging.getLogger("learner")
@@ -48,12 +48,17 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at every evaluation
-EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps"]
+EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
+         "policy_change"]
+"""eval.csv columns. policy_change: the fraction of stored states (every 10th in replay) whose
+greedy action differs from the previous evaluation's network (blank at the first evaluation and
+after a resume): how much the policy moved between the two evaluations."""
 
 
 def new_agent(config: Any) -> DQNAgent:
     """The untrained agent the config describes (what a checkpoint for it must fit)."""
-    return DQNAgent(config.agent, state_dim(config.path.task, config.guidance.extended_state))
+    task, extended = config.path.task, config.guidance.extended_state
+    return DQNAgent(config.agent, state_dim(task, extended), state_scale(task, extended))
 
 
 def run_name(config: Any) -> str:
@@ -86,6 +91,7 @@ class Learner:
         self.verdicts_missed = 0
         self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
+        self.params_at_last_eval: Any = None  # the network the previous evaluation judged (policy_change)
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
@@ -236,7 +242,8 @@ class Learner:
                # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
                "eval_rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
                "eval_terminations": " ".join(r["termination"] for r in results),
-               "eval_steps": sum(r["steps"] for r in results)}
+               "eval_steps": sum(r["steps"] for r in results),
+               "policy_change": self._policy_change()}
         path = self.run_dir / "eval.csv"
         new_file = not path.exists()
         with open(path, "a", newline="") as f:
@@ -246,6 +253,16 @@ class Learner:
             writer.writerow(row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
+
+    def _policy_change(self) -> float | str:
+        """policy_change of EVALS, and remember the network for the next evaluation."""
+        agent, previous = self.agent, self.params_at_last_eval
+        self.params_at_last_eval = copy_params(agent.params)
+        probe = agent.replay.states[:len(agent.replay):10]
+        if previous is None or not len(probe):
+            return ""
+        before = forward(previous, agent.network_input(probe)).argmax(axis=1)
+        return round(float(np.mean(before != agent.q_values(probe).argmax(axis=1))), 4)
 
     def run_episode(self, episode: int) -> dict[str, Any] | None:
         cfg = self.config

@@ -47,7 +47,8 @@ def test_learns_a_contextual_bandit(preset):
 def test_learns_a_chain_by_bootstrapping(preset):
     """Six cells, reward only at the right end: needs the discounted target to spread back."""
     n_cells = 6
-    cfg = agent_config(f"agent.preset={preset}", "agent.learning_starts=64", "agent.target_update_steps=25")
+    target = ["agent.target_update_steps=25"] if preset == "paper" else []  # improved: Polyak every update
+    cfg = agent_config(f"agent.preset={preset}", "agent.learning_starts=64", *target)
     agent = DQNAgent(cfg, state_dim=2)
     rng = np.random.default_rng(1)
 
@@ -107,10 +108,13 @@ def test_update_computes_the_preset_loss(preset):
 @pytest.mark.parametrize("preset", ["paper", "improved"])
 def test_numpy_update_matches_torch_autograd_and_adam(preset):
     """The numpy forward/backward/clip/Adam against torch doing the same update on the same
-    minibatches: losses and weights agree after 60 updates, target copies included."""
-    cfg = agent_config(f"agent.preset={preset}", learning_starts=32, batch_size=32, target_update_steps=20,
+    minibatches: losses and weights agree after 60 updates, target updates included (paper: hard
+    copies every 20; improved: Polyak with tau 0.01 every update, and the state scaled)."""
+    cfg = agent_config(f"agent.preset={preset}", learning_starts=32, batch_size=32,
+                       target_update_steps=20 if preset == "paper" else 1,
                        max_grad_norm=0.5 if preset == "improved" else 0.0)  # small: clipping is active
-    agent = DQNAgent(cfg, state_dim=3)
+    scale = np.array([10.0, 1.0, 0.1], dtype=np.float32)
+    agent = DQNAgent(cfg, state_dim=3, state_scale=scale)
     online, target = agent.q_network, agent.target_network  # torch copies of the initial weights
     optimizer = torch.optim.Adam(online.parameters(), lr=cfg.learning_rate)
     batches = []
@@ -124,7 +128,8 @@ def test_numpy_update_matches_torch_autograd_and_adam(preset):
     for update in range(1, 61):
         loss = agent.update()
         b = batches[-1]
-        states, next_states = torch.from_numpy(b.states), torch.from_numpy(b.next_states)
+        seen = scale if resolved.normalise_state else np.ones(3, dtype=np.float32)
+        states, next_states = torch.from_numpy(b.states / seen), torch.from_numpy(b.next_states / seen)
         with torch.no_grad():
             next_q = target(next_states)
             if resolved.double_dqn:
@@ -140,7 +145,9 @@ def test_numpy_update_matches_torch_autograd_and_adam(preset):
             torch.nn.utils.clip_grad_norm_(online.parameters(), resolved.max_grad_norm)
         optimizer.step()
         if update % resolved.target_update_steps == 0:
-            target.load_state_dict(online.state_dict())
+            with torch.no_grad():
+                for t, o in zip(target.parameters(), online.parameters()):
+                    t.mul_(1 - resolved.target_tau).add_(resolved.target_tau * o)
         assert loss == pytest.approx(float(torch_loss.detach()), rel=1e-4, abs=1e-6), f"update {update}"
     for ours, theirs in ((agent.q_network, online), (agent.target_network, target)):
         for a, b in zip(ours.parameters(), theirs.parameters()):
@@ -166,8 +173,8 @@ def test_train_every_gates_update_if_due():
     assert agent.steps == 9 and agent.updates == 3
 
 
-def test_target_network_is_a_hard_copy_every_target_update_steps():
-    agent = DQNAgent(agent_config(learning_starts=8, batch_size=8, target_update_steps=3), state_dim=2)
+def test_target_network_is_a_hard_copy_every_target_update_steps_at_tau_1():
+    agent = DQNAgent(agent_config(learning_starts=8, batch_size=8, target_update_steps=3, target_tau=1.0), state_dim=2)
     rng = np.random.default_rng(0)
     for _ in range(8):
         agent.observe(rng.normal(size=2), int(rng.integers(7)), float(rng.normal()), rng.normal(size=2), False)
@@ -180,6 +187,17 @@ def test_target_network_is_a_hard_copy_every_target_update_steps():
     assert not same()
     agent.update()
     assert same()
+
+
+def test_polyak_target_moves_a_tau_fraction_toward_the_online_network_each_update():
+    agent = DQNAgent(agent_config(learning_starts=8, batch_size=8, target_update_steps=1, target_tau=0.25), state_dim=2)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        agent.observe(rng.normal(size=2), int(rng.integers(7)), float(rng.normal()), rng.normal(size=2), False)
+    before = [p.detach().clone() for p in agent.target_network.parameters()]
+    agent.update()
+    for old, new, online in zip(before, agent.target_network.parameters(), agent.q_network.parameters()):
+        torch.testing.assert_close(new, 0.75 * old + 0.25 * online)
 
 
 # ---- acting ---------------------------------------------------------------------------------

@@ -1,12 +1,21 @@
 """The `agent` section: the DQN agents (DQNE / DQNH / DQNHE), replay, exploration, human credit.
 
-Three fields are set by a *preset* unless given explicitly: `loss`, `double_dqn` and
-`max_grad_norm` default to None, meaning "from the preset". `AgentConfig.resolved()` is the one
-place that fills them in; the agent only ever reads a resolved config.
+Some fields are set by a *preset* unless given explicitly: they default to None, meaning "from
+the preset". `AgentConfig.resolved()` is the one place that fills them in; the agent only ever
+reads a resolved config. The preset also picks the RL state (`guidance.extended_state`, filled in
+by the config loader, `auv_sil.config.load_config`).
 
-    preset    loss   double_dqn  max_grad_norm
-    paper     mse    false       0 (off)        Mnih et al. 2015 as the paper describes it
-    improved  huber  true        10             Double DQN + Huber + clipping (SB3-style)
+    field                 paper        improved
+    loss                  mse          huber (delta 1)
+    double_dqn            false        true
+    max_grad_norm         0 (off)      10
+    target_tau            1 (copy)     0.01 (Polyak)
+    target_update_steps   200          1
+    normalise_state       false        true   (state / features.STATE_SCALE)
+    extended_state        false        true   (+ yaw rate, rudder angle)
+
+paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
+(docs/results/improved: what each change buys, measured on seeds 100-109).
 
 An explicit value always wins over the preset, e.g. `--set agent.preset=paper --set
 agent.loss=huber` is the paper's agent with a Huber loss.
@@ -18,10 +27,15 @@ from typing import Literal
 from auv_sil.config import require
 
 PRESETS: dict[str, dict[str, object]] = {
-    "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0},
-    "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0},
+    "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
+              "target_update_steps": 200, "normalise_state": False},
+    "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
+                 "target_update_steps": 1, "normalise_state": True},
 }
-"""Values of the preset-controlled fields, per preset."""
+"""Values of the preset-controlled agent fields, per preset."""
+
+EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
+"""`guidance.extended_state` per preset, where the config leaves it unset."""
 
 REWARD_SOURCES: dict[str, str] = {"dqne": "env", "dqnh": "human", "dqnhe": "both"}
 """Which replay reward column(s) each agent kind learns from (both: env + human, summed)."""
@@ -62,8 +76,15 @@ class AgentConfig:
     """No gradient step until the buffer holds this many transitions (and at least batch_size)."""
     train_every: int = 1
     """One gradient step every this many environment steps."""
-    target_update_steps: int = 200
-    """Hard-copy the online network into the target network every this many gradient steps."""
+    target_update_steps: int | None = None
+    """Update the target network every this many gradient steps; None: from the preset."""
+    target_tau: float | None = None
+    """Target update weight: target <- tau * online + (1 - tau) * target (1: a hard copy, as
+    Mnih et al.; < 1: Polyak averaging, as SB3's `tau`); None: from the preset."""
+    normalise_state: bool | None = None
+    """Divide the state by typical magnitudes (`autopilot_bridge.features.STATE_SCALE`: d 10 m,
+    angles 1 rad, yaw rate 0.1 rad/s, rudder 0.35 rad) before the network: raw SI, a yaw rate of
+    0.09 rad/s sits next to a d of 15 m and barely moves the first layer. None: from the preset."""
     epsilon_start: float = 1.0
     """Exploration rate in episode 0."""
     epsilon_end: float = 0.05
@@ -102,7 +123,10 @@ class AgentConfig:
         require(0 <= self.learning_starts <= self.replay_capacity, "learning_starts",
                 f"must be in [0, replay_capacity], got {self.learning_starts}")
         require(self.train_every >= 1, "train_every", f"must be >= 1, got {self.train_every}")
-        require(self.target_update_steps >= 1, "target_update_steps", f"must be >= 1, got {self.target_update_steps}")
+        require(self.target_update_steps is None or self.target_update_steps >= 1, "target_update_steps",
+                f"must be >= 1, got {self.target_update_steps}")
+        require(self.target_tau is None or 0 < self.target_tau <= 1, "target_tau",
+                f"must be in (0, 1], got {self.target_tau}")
         for key in ("epsilon_start", "epsilon_end"):
             require(0 <= getattr(self, key) <= 1, key, f"must be in [0, 1], got {getattr(self, key)}")
         require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")

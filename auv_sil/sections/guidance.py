@@ -31,8 +31,11 @@ class GuidanceConfig:
     reference_point: Literal["paper", "nearest"] = "paper"
     """P for d and c_d: paper = the path point at the vehicle's along-axis coordinate (the
     paper's definition); nearest = the true nearest point (the same for lines and polylines)."""
-    extended_state: bool = False
-    """Add yaw rate and rudder angle to the paper's RL state (reported separately)."""
+    extended_state: bool | None = None
+    """Add yaw rate (rad/s) and rudder angle (rad) to the paper's RL state. The paper's {d, c}
+    is not Markov for a vehicle with yaw inertia and a rudder servo: the same {d, c} calls for a
+    different rudder depending on how fast the vehicle already turns. None: from agent.preset
+    (paper: false, improved: true; filled in by the config loader)."""
     pid_kp: float = 1.0
     pid_ki: float = 0.0
     pid_kd: float = 0.6
