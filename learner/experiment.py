@@ -97,6 +97,9 @@ def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
     if proc.returncode != 0:
         raise RuntimeError(f"{job.name}: auv-sil up exited {proc.returncode}:\n{proc.stderr[-2000:]}")
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    if summary.get("interrupted"):  # stopped from outside: not done, the next sweep resumes it
+        raise RuntimeError(f"{job.name}: interrupted after {summary.get('episodes_done', '?')} episodes; "
+                           f"run the sweep again to resume it")
     result = {"job": asdict(job), "wall_s": round(time.monotonic() - started, 1), "summary": summary}
     done.write_text(json.dumps(result))
     return result

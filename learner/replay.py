@@ -97,6 +97,13 @@ class ReplayBuffer:
         return ReplayBatch(self.states[slots], self.actions[slots], rewards, self.next_states[slots],
                            self.dones[slots], ids.astype(np.int64))
 
+    def recent_states(self, count: int) -> np.ndarray:
+        """The states of the last `count` transitions stored (fewer while the buffer holds
+        fewer), oldest first (a copy)."""
+        n = min(count, len(self))
+        slots = (self.next_id - n + np.arange(n)) % self.capacity
+        return self.states[slots]
+
     def state_dict(self) -> dict[str, Any]:
         """A copy of the stored rows, the id counter and the sampling RNG (exact resume)."""
         n = len(self)

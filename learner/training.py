@@ -50,9 +50,10 @@ TERMINAL = ("path_end", "corridor", "geofence")
 EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at every evaluation
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
          "policy_change"]
-"""eval.csv columns. policy_change: the fraction of stored states (every 10th in replay) whose
-greedy action differs from the previous evaluation's network (blank at the first evaluation and
-after a resume): how much the policy moved between the two evaluations."""
+"""eval.csv columns. policy_change: the fraction of recent states (every 5th of the last 10,000
+stored: where the current policy goes) whose greedy action differs from the previous evaluation's
+network (blank at the first evaluation and after a resume): how much the policy moved between the
+two evaluations where it matters."""
 
 
 def new_agent(config: Any) -> DQNAgent:
@@ -258,7 +259,7 @@ class Learner:
         """policy_change of EVALS, and remember the network for the next evaluation."""
         agent, previous = self.agent, self.params_at_last_eval
         self.params_at_last_eval = copy_params(agent.params)
-        probe = agent.replay.states[:len(agent.replay):10]
+        probe = agent.replay.recent_states(10_000)[::5]
         if previous is None or not len(probe):
             return ""
         before = forward(previous, agent.network_input(probe)).argmax(axis=1)

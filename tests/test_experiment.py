@@ -44,6 +44,8 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
                 evals = list(csv.DictReader(f))
             assert [r["episode"] for r in evals] == ["2", "4"]
             assert all(int(r["eval_steps"]) >= len(r["eval_terminations"].split()) for r in evals)
+            # how much the greedy policy moved since the previous evaluation: none at the first
+            assert evals[0]["policy_change"] == "" and 0 <= float(evals[1]["policy_change"]) <= 1
             assert (run / "trajectories" / "episode_0001.csv").exists()
     # the sweep's cost: every step of every run, and the CPU of the runs' processes
     assert summary["steps"]["training"] == training_steps and summary["steps"]["evaluation"] > 0

@@ -27,6 +27,14 @@ def test_ids_increase_through_wrap_and_len_is_capped():
     assert [buffer.contains(i) for i in range(11)] == [False] * 6 + [True] * 4 + [False]
 
 
+def test_recent_states_are_the_last_stored_oldest_first_across_the_wrap():
+    buffer = ReplayBuffer(capacity=4, state_dim=2, seed=0)
+    fill(buffer, 2)
+    assert buffer.recent_states(10)[:, 0].tolist() == [0, 1]  # fewer stored than asked
+    fill(buffer, 7)  # ids 0..6 after the first two: the ring has wrapped
+    assert buffer.recent_states(3)[:, 0].tolist() == [4, 5, 6]
+
+
 def test_sampled_rows_match_their_ids_after_wrap():
     buffer = ReplayBuffer(capacity=5, state_dim=2, seed=1)
     fill(buffer, 13)
