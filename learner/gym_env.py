@@ -12,8 +12,9 @@ What it is, so that other RL libraries (Stable-Baselines3, CleanRL, ...) train o
 
 - action: `Discrete(n)`, index into `agent.rudder_actions_deg` (the DQN agents' action set); the
   angle goes through the bridge's safety limits and rudder profile like the learner's does.
-- observation: the paper's state (`autopilot_bridge.features`, float32, raw SI): line {d, c},
-  sinusoid {d, c, k, c_d}, plus {yaw rate, rudder} with `guidance.extended_state`. The Box is
+- observation: the learner's RL state (`autopilot_bridge.features`, float32, raw SI): the paper's
+  line {d, c}, sinusoid {d, c, k, c_d}, plus {yaw rate, rudder} with `guidance.extended_state`
+  (on under the default agent preset, improved; `agent.preset=paper` gives the paper's). The Box is
   finite (d within 10 corridors, angles within pi, ...) and observations are clipped to it, which
   only bites far outside the corridor, where the episode has already ended.
 - reward: the environment reward R of the paper (`Observation.reward`).

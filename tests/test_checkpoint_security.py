@@ -253,7 +253,7 @@ def test_a_broken_checkpoint_is_refused_in_one_line_and_the_run_directory_kept(t
 def test_a_checkpoint_of_another_network_size_is_refused_naming_both(trained, tmp_path, overrides, mode):
     target, _, args = make_case(trained, tmp_path, other_network(trained[0], *overrides), mode)
     line = refused(tmp_path, args, target)
-    assert "made for the network" in line and "this config's is 2-64-64-7" in line, line
+    assert "made for the network" in line and "this config's is 4-64-64-7" in line, line  # d, c, yaw rate, rudder
 
 
 def test_the_hostile_files_would_run_code_if_unpickled(trained, tmp_path):

@@ -48,7 +48,8 @@ def test_check_env_passes_through_gym_make():
 
 def test_spaces_follow_the_config(env):
     assert env.action_space == gym.spaces.Discrete(7)
-    assert env.observation_space.shape == (2,) and env.observation_space.dtype == np.float32
+    # the default agent preset (improved) trains on the extended state: d, c, yaw rate, rudder
+    assert env.observation_space.shape == (4,) and env.observation_space.dtype == np.float32
     assert env.rudder_actions_rad[0] == pytest.approx(math.radians(-20))
 
 
