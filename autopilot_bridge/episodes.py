@@ -37,6 +37,11 @@ def start_pose(path: Path, cfg: EpisodeConfig, rng: np.random.Generator) -> Star
     return StartPose(north, east, heading, cfg.start_speed, offset)
 
 
+EVAL_NOISE_SEED = 900_000
+"""Simulator noise seed of evaluation start i (1-based) is EVAL_NOISE_SEED + i: the learner's
+greedy evaluations and `follow --eval-starts` fly exactly the same episodes."""
+
+
 def fixed_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartPose]:
     """Evaluation starts: the same every time, alternating sides, offsets spread over [min, max]."""
     poses = []

@@ -12,12 +12,16 @@ import numpy as np
 from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.controllers import LosPid
-from autopilot_bridge.episodes import fly_episode, start_pose
+from autopilot_bridge.episodes import EVAL_NOISE_SEED, fixed_start_poses, fly_episode, start_pose
 
 log = logging.getLogger("autopilot_bridge.follow")
 
 
-def run_follow(config: Any, master: str | None, episodes: int, tlog_path: str | None) -> dict[str, Any]:
+def run_follow(config: Any, master: str | None, episodes: int, tlog_path: str | None,
+               eval_starts: bool = False) -> dict[str, Any]:
+    """LOS+PID for `episodes` episodes from random starts (episode.seed), or with `eval_starts`
+    from the learner's greedy-evaluation starts and noise seeds (the same episodes, for an
+    apples-to-apples comparison with eval.csv)."""
     bridge = Bridge(config, master, tlog_path)
     rng = np.random.default_rng(config.episode.seed)
     g = config.guidance
@@ -28,11 +32,13 @@ def run_follow(config: Any, master: str | None, episodes: int, tlog_path: str | 
     try:
         bridge.connect()
         dt = config.link.control_period_s
+        fixed = fixed_start_poses(bridge.path, config.episode, episodes) if eval_starts else None
         for episode in range(1, episodes + 1):
-            pose = start_pose(bridge.path, config.episode, rng)
+            pose = fixed[episode - 1] if fixed else start_pose(bridge.path, config.episode, rng)
             controller.reset()
             result = {"episode": episode,
-                      **fly_episode(bridge, lambda obs: controller(obs, dt), pose, config.episode)}
+                      **fly_episode(bridge, lambda obs: controller(obs, dt), pose, config.episode,
+                                    EVAL_NOISE_SEED + episode if fixed else 0)}
             log.info("episode %d: %s", episode, result)
             results.append(result)
     except RuntimeFailure as err:  # the episodes finished so far are kept in the summary

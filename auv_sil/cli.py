@@ -108,6 +108,8 @@ def _follow_parser(sub: Any) -> None:
     p.add_argument("--controller", default="los-pid", choices=["los-pid"])
     p.add_argument("--episodes", type=int, default=1, metavar="N")
     p.add_argument("--tlog", metavar="FILE", help="the bridge's telemetry log (off by default)")
+    p.add_argument("--eval-starts", action="store_true",
+                   help="fly from the learner's greedy-evaluation starts and noise seeds (the episodes of its eval.csv)")
     p.set_defaults(run=run_follow, connections=("master",))
 
 
@@ -117,7 +119,7 @@ def run_follow(args: argparse.Namespace) -> dict[str, Any]:
     if args.episodes < 1:
         raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
     config = load_config(args.config, args.overrides)
-    return follow(config, args.master, args.episodes, args.tlog)
+    return follow(config, args.master, args.episodes, args.tlog, args.eval_starts)
 
 
 def _learn_parser(sub: Any) -> None:

@@ -191,7 +191,7 @@ def baseline_fixed_starts(overrides: list[str], work: Path) -> dict:
     from autopilot_bridge.bridge import Bridge
     from autopilot_bridge.controllers import LosPid
     from autopilot_bridge.episodes import fixed_start_poses, termination
-    from learner.training import EVAL_NOISE_SEED
+    from autopilot_bridge.episodes import EVAL_NOISE_SEED
 
     config = load_config(CONFIG, [f"episode.eval_starts={EVAL_STARTS}", *overrides])
     sim = Sim(overrides, work)

@@ -119,9 +119,12 @@ def with_overrides(plan: Plan, overrides: list[str] | tuple[str, ...]) -> Plan:
     return replace(plan, jobs=jobs, overrides=(*plan.overrides, *overrides))
 
 
-def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...] = ()) -> dict[str, Any]:
-    """LOS+PID through the bridge on the same task and start distribution (and overrides)."""
-    path = out / "baseline" / f"{task}.json"
+def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...] = (),
+                 eval_starts: bool = False) -> dict[str, Any]:
+    """LOS+PID through the bridge on the same task (and overrides): from `episodes` random starts
+    of the training distribution, or with `eval_starts` from the greedy evaluations' own starts
+    and noise seeds (`episodes` of them), the apples-to-apples reference for the final figures."""
+    path = out / "baseline" / (f"{task}_eval_starts.json" if eval_starts else f"{task}.json")
     if path.exists():
         return json.loads(path.read_text())
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +137,8 @@ def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...]
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         proc = subprocess.run([sys.executable, "-m", "auv_sil", "follow", "--config", str(config_file(task)),
-                               "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes), *sets],
+                               "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes), *sets,
+                               *(["--eval-starts"] if eval_starts else [])],
                               capture_output=True, text=True, timeout=3600)
     finally:
         sim.send_signal(2)
@@ -269,7 +273,22 @@ def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list
             [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""])
 
 
-def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def lost_start(evaluation_terminations: str, mean_abs_d_m: float) -> bool:
+    """An evaluation lost a start: one of its greedy episodes did not reach the path end (left
+    the corridor or hit the step cap), or its mean |d| is above CONVERGED_MAX_ERROR_M."""
+    return any(t != "path_end" for t in evaluation_terminations.split()) or mean_abs_d_m > CONVERGED_MAX_ERROR_M
+
+
+def lost_in_last_evaluations(plan: Plan, job: Job, last: int = 3) -> bool:
+    rows = read_csv(plan.out / "runs" / job.name / "eval.csv")[-last:]
+    return any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows)
+
+
+def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
+              same_start_baselines: dict[str, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """One row per (task, agent, variant) over its seeds, then the LOS+PID rows. rms_vs_los_pid is
+    the final greedy RMS over LOS+PID's RMS from the same evaluation starts (where measured)."""
+    same_start_baselines = same_start_baselines or {}
     rows = []
     groups: dict[tuple[str, str, str], list[Job]] = {}
     for job in plan.jobs:
@@ -284,6 +303,7 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str
                 final_d.append(statistics.fmean([e for _, e in evals[-2:]]))
         reached = [c for c in converge if c is not None]
         rms_mean, rms_ci = mean_ci(final_rms)
+        reference = same_start_baselines.get(task, {}).get("rms_cross_track_m")
         rows.append({
             "task": task, "agent": agent, "variant": label, "seeds": len(jobs),
             "converged_runs": len(reached),
@@ -293,13 +313,23 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]]) -> list[dict[str
             "final_greedy_mean_abs_d_m": round(statistics.fmean(final_d), 3) if final_d else None,
             "final_greedy_rms_xte_m": round(rms_mean, 3) if not math.isnan(rms_mean) else None,
             "final_greedy_rms_xte_ci95_m": round(rms_ci, 3) if not math.isnan(rms_ci) else None,
+            "rms_vs_los_pid": round(rms_mean / reference, 3) if reference and not math.isnan(rms_mean) else None,
+            "seeds_lost_start_last3": sum(lost_in_last_evaluations(plan, job) for job in jobs),
         })
     for task, base in baselines.items():
         rows.append({"task": task, "agent": "los-pid (baseline)", "variant": "", "seeds": base["episodes"],
                      "converged_runs": None, "episodes_to_converge_median": None,
                      "episodes_to_converge_min": None, "episodes_to_converge_max": None,
                      "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
-                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None})
+                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
+                     "rms_vs_los_pid": None, "seeds_lost_start_last3": None})
+    for task, base in same_start_baselines.items():
+        rows.append({"task": task, "agent": "los-pid (evaluation starts)", "variant": "", "seeds": base["episodes"],
+                     "converged_runs": None, "episodes_to_converge_median": None,
+                     "episodes_to_converge_min": None, "episodes_to_converge_max": None,
+                     "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
+                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
+                     "rms_vs_los_pid": 1.0, "seeds_lost_start_last3": None})
     return rows
 
 
@@ -310,14 +340,17 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> None:
         writer.writerows(rows)
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     lines = ["| task | agent | variant | seeds | converged | episodes to converge, median [min-max] | "
-             "final greedy mean abs d (m) | final greedy RMS xte (m) |", "|" + "---|" * 8]
+             "final greedy mean abs d (m) | final greedy RMS xte (m) | RMS / LOS+PID's (same starts) | "
+             "seeds with a lost start in the last 3 evaluations |", "|" + "---|" * 10]
     for r in rows:
         conv = ("" if r["episodes_to_converge_median"] is None else
                 f"{r['episodes_to_converge_median']:g} [{r['episodes_to_converge_min']}-{r['episodes_to_converge_max']}]")
         ci = f" +- {r['final_greedy_rms_xte_ci95_m']}" if r["final_greedy_rms_xte_ci95_m"] is not None else ""
         lines.append(f"| {r['task']} | {r['agent']} | {r['variant']} | {r['seeds']} | "
                      f"{'' if r['converged_runs'] is None else r['converged_runs']} | {conv} | "
-                     f"{r['final_greedy_mean_abs_d_m']} | {r['final_greedy_rms_xte_m']}{ci} |")
+                     f"{r['final_greedy_mean_abs_d_m']} | {r['final_greedy_rms_xte_m']}{ci} | "
+                     f"{'' if r['rms_vs_los_pid'] is None else r['rms_vs_los_pid']} | "
+                     f"{'' if r['seeds_lost_start_last3'] is None else r['seeds_lost_start_last3']} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
@@ -490,15 +523,24 @@ def ablation_names(plan: Plan) -> list[str]:
     return list(dict.fromkeys(ablation_of(j) for j in plan.jobs))
 
 
+def evaluation_starts(task: str, overrides: tuple[str, ...]) -> int:
+    """How many starts a greedy evaluation of this task flies (episode.eval_starts)."""
+    from auv_sil.config import load_config
+
+    return load_config(config_file(task), list(overrides)).episode.eval_starts
+
+
 def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
                    progress_every_s: float = 30.0) -> dict[str, Any]:
     started, cpu_at_start = time.monotonic(), os.times()
     results = sweep(plan, workers, backend, address, progress_every_s)
-    baselines = {}
+    baselines, same_start = {}, {}
     if plan.baseline_episodes:
         for task in sorted({j.task for j in plan.jobs}):
             baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes, plan.overrides)
-    rows = summarize(plan, baselines)
+            same_start[task] = run_baseline(task, plan.out, evaluation_starts(task, plan.overrides),
+                                            plan.overrides, eval_starts=True)
+    rows = summarize(plan, baselines, same_start)
     write_table(rows, plan.out)
     if not any(j.label for j in plan.jobs):
         from learner.experiment_rerun import record_figures

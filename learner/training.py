@@ -33,7 +33,7 @@ from autopilot_bridge.bridge import Bridge
 from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
-from autopilot_bridge.episodes import fixed_start_poses, fly_episode, start_pose, termination
+from autopilot_bridge.episodes import EVAL_NOISE_SEED, fixed_start_poses, fly_episode, start_pose, termination
 from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
@@ -47,7 +47,6 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
            "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s"]
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
-EVAL_NOISE_SEED = 900_000  # evaluation episodes' simulator noise: the same at every evaluation
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
          "policy_change"]
 """eval.csv columns. policy_change: the fraction of recent states (every 5th of the last 10,000
