@@ -210,9 +210,31 @@ def refused(tmp_path: Path, args: list[str], target: Path) -> str:
     return lines[0]
 
 
-# Every file through one of the two commands here (alternating), the other in the slow set: the
-# same reader serves both, and each run is a process start (~5 s of CPU, mostly imports).
-QUICK_BROKEN = {"truncated", "bit_flip_in_a_tensor", "directory", "another_projects_module", "absurd_replay_rows"}
+# Through the command line: a few files in the quick set, every file in the slow set (each run is a
+# process start, ~5 s of CPU, mostly imports); every file through the reader itself below.
+QUICK_CODE = {"os_system", "importlib", "protocol_4_in_zip"}  # eval, resume, resume
+QUICK_BROKEN = {"truncated", "directory", "absurd_replay_rows"}
+
+
+@pytest.mark.parametrize("name", list(CODE))
+def test_every_hostile_pickle_is_refused_by_the_reader_without_running_code(trained, tmp_path, name):
+    """The reader both commands use: what `learn --eval` / `--resume` call before anything else."""
+    run_dir, _ = trained
+    target, marker = tmp_path / "given.pt", tmp_path / "MARKER"
+    CODE[name](run_dir / "checkpoint.pt", target, marker)
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.read(target, new_agent(config_of(run_dir)))
+    assert not marker.exists(), f"{name}: the checkpoint ran code"
+
+
+@pytest.mark.parametrize("name", [n for n in BROKEN if n != "missing"])
+def test_every_broken_checkpoint_is_refused_by_the_reader_naming_the_problem(trained, tmp_path, name):
+    run_dir, _ = trained
+    build, words = BROKEN[name]
+    target = tmp_path / "given.pt"
+    build(run_dir / "checkpoint.pt", target, tmp_path / "MARKER")
+    with pytest.raises(checkpoint.CheckpointError, match=words):
+        checkpoint.read(target, new_agent(config_of(run_dir)))
 
 
 def _modes(names, quick):
@@ -223,7 +245,7 @@ def _modes(names, quick):
             yield pytest.param(name, mode, marks=[pytest.mark.slow] if slow else [], id=f"{name}-{mode}")
 
 
-@pytest.mark.parametrize("name, mode", list(_modes(CODE, quick=set(CODE))))
+@pytest.mark.parametrize("name, mode", list(_modes(CODE, quick=QUICK_CODE)))
 def test_a_hostile_pickle_runs_no_code_and_is_refused(trained, tmp_path, name, mode):
     target, marker, args = make_case(trained, tmp_path, CODE[name], mode)
     before = tree(tmp_path / "run") if mode == "resume" else None

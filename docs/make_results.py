@@ -1,0 +1,230 @@
+"""Regenerate docs/results/ from finished `auv-sil experiment` sweeps: the two agent presets on
+both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
+
+    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR
+
+SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
+on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
+starts); DIR holds one experiment --out per ablation variant (names in VARIANTS). Writes, under
+docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
+presets.md (the headline table against the issue's targets and the two presets side by side),
+tuning.md (the ablation), greedy_evaluations.png (median greedy evaluation per episode, both
+presets). Everything here is read from the runs' own files; nothing is typed in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from learner.experiment import (AGENTS, episodes_to_converge, lost_start, read_csv)  # noqa: E402
+
+RESULTS = REPO / "docs" / "results"
+TASKS = ("line", "sinusoid")
+
+# the issue's bar for the improved preset: converged runs (of 10), median episodes, RMS / LOS+PID's
+TARGETS = {("line", "dqne"): (10, 10, 1.0), ("line", "dqnh"): (10, 5, 1.1), ("line", "dqnhe"): (10, 5, 1.1),
+           ("sinusoid", "dqne"): (10, 20, 1.0), ("sinusoid", "dqnhe"): (10, 10, 1.0),
+           ("sinusoid", "dqnh"): (9, 20, 1.2)}
+
+# ablation variants: directory under --tuning -> (task, what differs from the preset shipped before)
+VARIANTS = {
+    "abl_paper": ("line", "paper preset (MSE, no double DQN, no clipping; paper state)"),
+    "abl_v1": ("line", "as shipped before: Huber + double DQN + clipping, paper state, hard target copy / 200"),
+    "abl_ext": ("line", "+ extended state (yaw rate, rudder) alone"),
+    "abl_norm": ("line", "+ state normalisation alone"),
+    "abl_polyak": ("line", "+ Polyak target (tau 0.01 every update) alone"),
+    "t_line": ("line", "all three: the improved preset now"),
+    "abl_sin_v1": ("sinusoid", "as shipped before"),
+    "abl_sin_v2": ("sinusoid", "all three: the improved preset now"),
+}
+TUNING_EPISODES = {"line": 15, "sinusoid": 30}  # a longer run's first 15 episodes are a 15-episode run (lockstep)
+TUNING_SEEDS = range(100, 105)  # every variant ran these (the improved preset on the line also 105-109)
+
+
+def runs_of(out: Path) -> list[Path]:
+    return sorted(p for p in (out / "runs").iterdir() if (p / "eval.csv").exists())
+
+
+def evaluations(run: Path, up_to: int | None = None) -> list[dict[str, str]]:
+    rows = read_csv(run / "eval.csv")
+    return [r for r in rows if up_to is None or int(r["episode"]) <= up_to]
+
+
+def run_figures(rows: list[dict[str, str]]) -> dict[str, object]:
+    """Convergence, final level (mean of the last two evaluations) and lost starts of one run."""
+    evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows]
+    rms = [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"]]
+    changes = [float(r["policy_change"]) for r in rows[-3:] if r.get("policy_change")]
+    return {"converged": episodes_to_converge(evals),
+            "final_d": statistics.fmean(e for _, e in evals[-2:]),
+            "final_rms": statistics.fmean(rms[-2:]),
+            "lost_last3": any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows[-3:]),
+            "lost_any_after_10": sum(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"]))
+                                     for r in rows if int(r["episode"]) > 10),
+            "policy_change_last3": statistics.fmean(changes) if changes else None}
+
+
+def same_start_rms(out: Path, task: str) -> float:
+    return json.loads((out / "baseline" / f"{task}_eval_starts.json").read_text())["rms_cross_track_m"]
+
+
+def group(runs: list[Path], up_to: int | None = None) -> dict[str, object]:
+    figures = [run_figures(evaluations(r, up_to)) for r in runs]
+    reached = [f["converged"] for f in figures if f["converged"] is not None]
+    changes = [f["policy_change_last3"] for f in figures if f["policy_change_last3"] is not None]
+    return {"seeds": len(figures), "converged": len(reached),
+            "median": statistics.median(reached) if reached else None,
+            "range": (min(reached), max(reached)) if reached else None,
+            "final_d": statistics.fmean(f["final_d"] for f in figures),
+            "final_rms": statistics.fmean(f["final_rms"] for f in figures),
+            "lost_last3": sum(f["lost_last3"] for f in figures),
+            "lost_after_10": sum(f["lost_any_after_10"] for f in figures),
+            "policy_change": statistics.fmean(changes) if changes else None}
+
+
+def converge_text(g: dict[str, object]) -> str:
+    if g["median"] is None:
+        return "-"
+    low, high = g["range"]
+    return f"{g['median']:g} [{low}-{high}]"
+
+
+def preset_tables(sweeps: dict[str, Path]) -> str:
+    lines = ["## The improved preset against the bar (seeds 0-9)", "",
+             "| task | agent | converged (bar) | median episodes to converge (bar) | final greedy RMS / LOS+PID's, "
+             "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
+             "|---|---|---|---|---|---|---|"]
+    improved = sweeps["improved"]
+    for task in TASKS:
+        reference = same_start_rms(improved, task)
+        for agent in AGENTS:
+            runs = [r for r in runs_of(improved) if r.name.startswith(f"{task}__{agent}__")]
+            g = group(runs)
+            n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
+            ratio = g["final_rms"] / reference
+            met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
+                   and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
+            lines.append(f"| {task} | {agent.upper()} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
+                         f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
+                         f"{g['lost_last3']} | {'yes' if met else 'no'} |")
+    lines += ["", "## Both presets side by side (seeds 0-9, the same runs' settings otherwise)", "",
+              "| task | agent | preset | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
+              "final greedy RMS xte (m) | RMS / LOS+PID's | lost start in last 3 | evaluations after episode 10 "
+              "with a lost start |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for task in TASKS:
+        for agent in AGENTS:
+            for preset, out in sweeps.items():
+                runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                g = group(runs)
+                lines.append(f"| {task} | {agent.upper()} | {preset} | {g['converged']}/{g['seeds']} | "
+                             f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms']:.2f} | "
+                             f"{g['final_rms'] / same_start_rms(out, task):.2f} | {g['lost_last3']} | "
+                             f"{g['lost_after_10']} |")
+        base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
+        lines.append(f"| {task} | LOS+PID (evaluation starts) | | | | {base['mean_abs_d_m']:.2f} | "
+                     f"{base['rms_cross_track_m']:.2f} | 1.00 | | |")
+    return "\n".join(lines) + "\n"
+
+
+def seed_of(run: Path) -> int:
+    return int(run.name.split("__seed")[1].split("__")[0])
+
+
+def tuning_table(tuning: Path, references: dict[str, float]) -> str:
+    lines = ["| task | variant | seeds | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
+             "final greedy RMS / LOS+PID's | lost start in last 3 | greedy actions changed between the last "
+             "evaluations |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, (task, what) in VARIANTS.items():
+        out = tuning / name
+        if not (out / "runs").exists():
+            continue
+        episodes = TUNING_EPISODES[task]
+        runs = [r for r in runs_of(out) if seed_of(r) in TUNING_SEEDS]
+        g = group(runs, up_to=episodes)
+        change = "" if g["policy_change"] is None else f"{100 * g['policy_change']:.0f}%"
+        lines.append(f"| {task} ({episodes} episodes) | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | "
+                     f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | "
+                     f"{g['lost_last3']} | {change} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_greedy(sweeps: dict[str, Path]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(TASKS), len(AGENTS), figsize=(13, 7), sharey=True, squeeze=False)
+    for row, task in enumerate(TASKS):
+        for col, agent in enumerate(AGENTS):
+            ax = axes[row][col]
+            for preset, out in sweeps.items():
+                curves = [evaluations(r) for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                episodes = sorted({int(e["episode"]) for c in curves for e in c})
+                values = [[float(e["eval_mean_abs_d_m"]) for c in curves for e in c if int(e["episode"]) == k]
+                          for k in episodes]
+                quartiles = [statistics.quantiles(v, n=4) if len(v) > 1 else [v[0]] * 3 for v in values]
+                line, = ax.plot(episodes, [statistics.median(v) for v in values], marker="o", label=preset)
+                ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
+                                color=line.get_color(), alpha=0.2)
+            base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
+            ax.axhline(base["mean_abs_d_m"], color="k", ls="--", lw=1, label="LOS+PID")
+            ax.set_yscale("log")
+            ax.set_title(f"{task}: {agent.upper()}")
+            ax.set_xlabel("training episodes")
+            if col == 0:
+                ax.set_ylabel("greedy evaluation mean |d| (m)")
+            ax.legend(fontsize=8)
+    fig.suptitle("greedy evaluations every 5 episodes, seeds 0-9: median and interquartile band")
+    fig.tight_layout()
+    path = RESULTS / "greedy_evaluations.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def copy_sweep(out: Path, preset: str) -> None:
+    for task in TASKS:
+        dest = RESULTS / preset / task
+        if dest.exists():
+            shutil.rmtree(dest)
+        (dest / "eval").mkdir(parents=True)
+        for run in runs_of(out):
+            if run.name.startswith(f"{task}__"):
+                shutil.copy(run / "eval.csv", dest / "eval" / f"{run.name}.csv")
+        for figure in ("trajectories", "tracking_error", "cumulative_reward"):
+            source = out / f"{figure}_{task}.png"
+            if source.exists():
+                shutil.copy(source, dest / source.name)
+    for name in ("summary.md", "summary.json", "summary.csv"):
+        if (out / name).exists():
+            shutil.copy(out / name, RESULTS / preset / name)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--improved", type=Path, required=True)
+    parser.add_argument("--paper", type=Path, required=True)
+    parser.add_argument("--tuning", type=Path, required=True)
+    args = parser.parse_args()
+    sweeps = {"improved": args.improved, "paper": args.paper}
+    for preset, out in sweeps.items():
+        copy_sweep(out, preset)
+    (RESULTS / "presets.md").write_text(preset_tables(sweeps))
+    references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
+    (RESULTS / "tuning.md").write_text(tuning_table(args.tuning, references))
+    print(plot_greedy(sweeps))
+    print((RESULTS / "presets.md").read_text())
+    print((RESULTS / "tuning.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
