@@ -115,18 +115,21 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
             lines.append(f"| {task} | {agent.upper()} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
                          f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
                          f"{g['lost_last3']} | {'yes' if met else 'no'} |")
-    lines += ["", "## Both presets side by side (seeds 0-9, the same runs' settings otherwise)", "",
+    lines += ["", "## Both presets side by side (the same seeds, budgets and settings otherwise)", "",
               "| task | agent | preset | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
               "final greedy RMS xte (m) | RMS / LOS+PID's | lost start in last 3 | evaluations after episode 10 "
               "with a lost start |", "|---|---|---|---|---|---|---|---|---|---|"]
     for task in TASKS:
+        reference = same_start_rms(improved, task)  # LOS+PID does not depend on the agent preset
         for agent in AGENTS:
             for preset, out in sweeps.items():
                 runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                if not runs:
+                    continue
                 g = group(runs)
                 lines.append(f"| {task} | {agent.upper()} | {preset} | {g['converged']}/{g['seeds']} | "
                              f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms']:.2f} | "
-                             f"{g['final_rms'] / same_start_rms(out, task):.2f} | {g['lost_last3']} | "
+                             f"{g['final_rms'] / reference:.2f} | {g['lost_last3']} | "
                              f"{g['lost_after_10']} |")
         base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
         lines.append(f"| {task} | LOS+PID (evaluation starts) | | | | {base['mean_abs_d_m']:.2f} | "

@@ -15,7 +15,7 @@ by the config loader, `auv_sil.config.load_config`).
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
-(docs/results/improved: what each change buys, measured on seeds 100-109).
+(docs/results/README.md: what each change buys, measured on seeds 100-104).
 
 An explicit value always wins over the preset, e.g. `--set agent.preset=paper --set
 agent.loss=huber` is the paper's agent with a Huber loss.
