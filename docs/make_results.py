@@ -45,6 +45,7 @@ VARIANTS = {
     "abl_sin_v1": ("sinusoid", "as shipped before"),
     "abl_sin_v2": ("sinusoid", "all three: the improved preset now"),
 }
+OLDER_PROBE = {"t_line"}  # ran before policy_change probed the last 10,000 states: not comparable
 TUNING_EPISODES = {"line": 15, "sinusoid": 30}  # a longer run's first 15 episodes are a 15-episode run (lockstep)
 TUNING_SEEDS = range(100, 105)  # every variant ran these (the improved preset on the line also 105-109)
 
@@ -153,6 +154,8 @@ def tuning_table(tuning: Path, references: dict[str, float]) -> str:
         runs = [r for r in runs_of(out) if seed_of(r) in TUNING_SEEDS]
         g = group(runs, up_to=episodes)
         change = "" if g["policy_change"] is None else f"{100 * g['policy_change']:.0f}%"
+        if name in OLDER_PROBE:
+            change = "n/a (an earlier probe: all of replay)"
         lines.append(f"| {task} ({episodes} episodes) | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | "
                      f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | "
                      f"{g['lost_last3']} | {change} |")
