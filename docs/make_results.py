@@ -51,7 +51,7 @@ TUNING_SEEDS = range(100, 105)  # every variant ran these (the improved preset o
 
 
 def runs_of(out: Path) -> list[Path]:
-    return sorted(p for p in (out / "runs").iterdir() if (p / "eval.csv").exists())
+    return sorted(p for p in (out / "runs").iterdir() if (p / "done.json").exists())  # finished runs only
 
 
 def evaluations(run: Path, up_to: int | None = None) -> list[dict[str, str]]:
@@ -144,8 +144,8 @@ def seed_of(run: Path) -> int:
 
 def tuning_table(tuning: Path, references: dict[str, float]) -> str:
     lines = ["| task | variant | seeds | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
-             "final greedy RMS / LOS+PID's | lost start in last 3 | greedy actions changed between the last "
-             "evaluations |", "|---|---|---|---|---|---|---|---|---|"]
+             "final greedy RMS / LOS+PID's | evaluations after episode 10 with a lost start | greedy actions "
+             "changed between the last evaluations |", "|---|---|---|---|---|---|---|---|---|"]
     for name, (task, what) in VARIANTS.items():
         out = tuning / name
         if not (out / "runs").exists():
@@ -158,7 +158,7 @@ def tuning_table(tuning: Path, references: dict[str, float]) -> str:
             change = "n/a (an earlier probe: all of replay)"
         lines.append(f"| {task} ({episodes} episodes) | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | "
                      f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | "
-                     f"{g['lost_last3']} | {change} |")
+                     f"{g['lost_after_10']} | {change} |")
     return "\n".join(lines) + "\n"
 
 

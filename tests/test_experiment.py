@@ -51,8 +51,12 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     assert summary["steps"]["training"] == training_steps and summary["steps"]["evaluation"] > 0
     assert summary["cpu_s"] > 0
     rows = json.loads((out / "summary.json").read_text())
-    assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)"}
+    assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)", "los-pid (evaluation starts)"}
     assert "| line | los-pid (baseline) |" in (out / "summary.md").read_text()
+    # the final greedy RMS is compared with LOS+PID flown from the evaluation's own starts
+    for r in rows:
+        if r["agent"] in ("dqne", "dqnh", "dqnhe"):
+            assert r["rms_vs_los_pid"] > 0 and 0 <= r["seeds_lost_start_last3"] <= 1
     assert len(RrdReader(out / "experiment.rrd").blueprints()) == 1  # it opens in its layout
     entities = {chunk.entity_path: chunk.num_rows for chunk in RrdReader(out / "experiment.rrd").stream()}
     for task in ("line", "sinusoid"):
