@@ -9,7 +9,9 @@ starts); DIR holds one experiment --out per ablation variant (names in VARIANTS)
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
 presets.md (the headline table against the issue's targets and the two presets side by side),
 tuning.md (the ablation), greedy_evaluations.png (median greedy evaluation per episode, both
-presets). Everything here is read from the runs' own files; nothing is typed in.
+presets), and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->
+markers of docs/results/README.md and README.md. Everything here is read from the runs' own
+files; nothing is typed in.
 """
 
 from __future__ import annotations
@@ -108,9 +110,12 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
         reference = same_start_rms(improved, task)
         for agent in AGENTS:
             runs = [r for r in runs_of(improved) if r.name.startswith(f"{task}__{agent}__")]
+            if not runs:
+                continue
             g = group(runs)
             n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
             ratio = g["final_rms"] / reference
+            n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
             met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
                    and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
             lines.append(f"| {task} | {agent.upper()} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
@@ -215,6 +220,16 @@ def copy_sweep(out: Path, preset: str) -> None:
             shutil.copy(out / name, RESULTS / preset / name)
 
 
+def fill(path: Path, name: str, text: str) -> None:
+    """Put `text` between the markers <!-- name --> and <!-- /name --> of a markdown file."""
+    page = path.read_text()
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if begin not in page or end not in page:
+        raise SystemExit(f"{path}: no {begin} ... {end} markers")
+    head, rest = page.split(begin, 1)
+    path.write_text(head + begin + "\n" + text.strip() + "\n" + end + rest.split(end, 1)[1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--improved", type=Path, required=True)
@@ -224,9 +239,16 @@ def main() -> None:
     sweeps = {"improved": args.improved, "paper": args.paper}
     for preset, out in sweeps.items():
         copy_sweep(out, preset)
-    (RESULTS / "presets.md").write_text(preset_tables(sweeps))
+    presets = preset_tables(sweeps)
+    (RESULTS / "presets.md").write_text(presets)
     references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
-    (RESULTS / "tuning.md").write_text(tuning_table(args.tuning, references))
+    tuning = tuning_table(args.tuning, references)
+    (RESULTS / "tuning.md").write_text(tuning)
+    bar, side_by_side = presets.split("## ")[1:]  # the two sections, each "title\n\ntable"
+    fill(RESULTS / "README.md", "bar", bar.split("\n", 1)[1])
+    fill(RESULTS / "README.md", "side-by-side", side_by_side.split("\n", 1)[1])
+    fill(RESULTS / "README.md", "tuning", tuning)
+    fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())
     print((RESULTS / "tuning.md").read_text())
