@@ -172,6 +172,7 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(len(TASKS), len(AGENTS), figsize=(13, 7), sharey=True, squeeze=False)
     for row, task in enumerate(TASKS):
@@ -179,22 +180,28 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
             ax = axes[row][col]
             for preset, out in sweeps.items():
                 curves = [evaluations(r) for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                if not curves:
+                    continue
                 episodes = sorted({int(e["episode"]) for c in curves for e in c})
                 values = [[float(e["eval_mean_abs_d_m"]) for c in curves for e in c if int(e["episode"]) == k]
                           for k in episodes]
                 quartiles = [statistics.quantiles(v, n=4) if len(v) > 1 else [v[0]] * 3 for v in values]
-                line, = ax.plot(episodes, [statistics.median(v) for v in values], marker="o", label=preset)
+                line, = ax.plot(episodes, [statistics.median(v) for v in values], marker="o",
+                                label=f"{preset} ({len(curves)} seeds)")
                 ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
                                 color=line.get_color(), alpha=0.2)
             base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
             ax.axhline(base["mean_abs_d_m"], color="k", ls="--", lw=1, label="LOS+PID")
             ax.set_yscale("log")
+            ax.set_yticks([1, 2, 5, 10, 20], ["1", "2", "5", "10", "20"])
+            ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_title(f"{task}: {agent.upper()}")
             ax.set_xlabel("training episodes")
             if col == 0:
                 ax.set_ylabel("greedy evaluation mean |d| (m)")
             ax.legend(fontsize=8)
-    fig.suptitle("greedy evaluations every 5 episodes, seeds 0-9: median and interquartile band")
+    fig.suptitle("greedy evaluations every 5 episodes (mean |d| over the two fixed starts), seeds from 0: "
+                 "median and interquartile band")
     fig.tight_layout()
     path = RESULTS / "greedy_evaluations.png"
     fig.savefig(path, dpi=100)
