@@ -26,7 +26,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from learner.experiment import (AGENTS, episodes_to_converge, lost_start, read_csv)  # noqa: E402
+from learner.experiment import AGENTS, lost_start, read_csv  # noqa: E402
+from learner.experiment import run_figures as experiment_run_figures  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"
 TASKS = ("line", "sinusoid")
@@ -62,14 +63,10 @@ def evaluations(run: Path, up_to: int | None = None) -> list[dict[str, str]]:
 
 
 def run_figures(rows: list[dict[str, str]]) -> dict[str, object]:
-    """Convergence, final level (mean of the last two evaluations) and lost starts of one run."""
-    evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows]
-    rms = [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"]]
+    """The experiment's figures of one run (learner.experiment.run_figures), and its lost starts
+    after episode 10 and greedy-action changes over the last three evaluations."""
     changes = [float(r["policy_change"]) for r in rows[-3:] if r.get("policy_change")]
-    return {"converged": episodes_to_converge(evals),
-            "final_d": statistics.fmean(e for _, e in evals[-2:]),
-            "final_rms": statistics.fmean(rms[-2:]),
-            "lost_last3": any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows[-3:]),
+    return {**experiment_run_figures(rows),
             "lost_any_after_10": sum(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"]))
                                      for r in rows if int(r["episode"]) > 10),
             "policy_change_last3": statistics.fmean(changes) if changes else None}

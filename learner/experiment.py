@@ -279,9 +279,16 @@ def lost_start(evaluation_terminations: str, mean_abs_d_m: float) -> bool:
     return any(t != "path_end" for t in evaluation_terminations.split()) or mean_abs_d_m > CONVERGED_MAX_ERROR_M
 
 
-def lost_in_last_evaluations(plan: Plan, job: Job, last: int = 3) -> bool:
-    rows = read_csv(plan.out / "runs" / job.name / "eval.csv")[-last:]
-    return any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows)
+def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:
+    """One run's figures from its eval.csv rows: episodes to converge, final level (mean |d| and
+    RMS over the last two evaluations; RMS None without ground truth) and whether one of the last
+    three evaluations lost a start."""
+    evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows]
+    rms = [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""]
+    return {"converged": episodes_to_converge(evals),
+            "final_d": statistics.fmean(e for _, e in evals[-2:]) if evals else None,
+            "final_rms": statistics.fmean(rms[-2:]) if rms else None,
+            "lost_last3": any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows[-3:])}
 
 
 def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
@@ -294,15 +301,11 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
     for job in plan.jobs:
         groups.setdefault((job.task, job.agent, job.label), []).append(job)
     for (task, agent, label), jobs in groups.items():
-        converge, final_rms, final_d = [], [], []
-        for job in jobs:
-            evals, rms = job_evaluations(plan, job)
-            converge.append(episodes_to_converge(evals))
-            if rms:
-                final_rms.append(statistics.fmean(rms[-2:]))
-                final_d.append(statistics.fmean([e for _, e in evals[-2:]]))
-        reached = [c for c in converge if c is not None]
-        rms_mean, rms_ci = mean_ci(final_rms)
+        figures = [run_figures(read_csv(plan.out / "runs" / job.name / "eval.csv")) for job in jobs]
+        reached = [f["converged"] for f in figures if f["converged"] is not None]
+        with_truth = [f for f in figures if f["final_rms"] is not None]  # a real vehicle's runs have no RMS
+        final_d = [f["final_d"] for f in with_truth]
+        rms_mean, rms_ci = mean_ci([f["final_rms"] for f in with_truth])
         reference = same_start_baselines.get(task, {}).get("rms_cross_track_m")
         rows.append({
             "task": task, "agent": agent, "variant": label, "seeds": len(jobs),
@@ -314,22 +317,17 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
             "final_greedy_rms_xte_m": round(rms_mean, 3) if not math.isnan(rms_mean) else None,
             "final_greedy_rms_xte_ci95_m": round(rms_ci, 3) if not math.isnan(rms_ci) else None,
             "rms_vs_los_pid": round(rms_mean / reference, 3) if reference and not math.isnan(rms_mean) else None,
-            "seeds_lost_start_last3": sum(lost_in_last_evaluations(plan, job) for job in jobs),
+            "seeds_lost_start_last3": sum(f["lost_last3"] for f in figures),
         })
-    for task, base in baselines.items():
-        rows.append({"task": task, "agent": "los-pid (baseline)", "variant": "", "seeds": base["episodes"],
-                     "converged_runs": None, "episodes_to_converge_median": None,
-                     "episodes_to_converge_min": None, "episodes_to_converge_max": None,
-                     "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
-                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
-                     "rms_vs_los_pid": None, "seeds_lost_start_last3": None})
-    for task, base in same_start_baselines.items():
-        rows.append({"task": task, "agent": "los-pid (evaluation starts)", "variant": "", "seeds": base["episodes"],
-                     "converged_runs": None, "episodes_to_converge_median": None,
-                     "episodes_to_converge_min": None, "episodes_to_converge_max": None,
-                     "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
-                     "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
-                     "rms_vs_los_pid": 1.0, "seeds_lost_start_last3": None})
+    for label, by_task, ratio in (("los-pid (baseline)", baselines, None),
+                                  ("los-pid (evaluation starts)", same_start_baselines, 1.0)):
+        for task, base in by_task.items():
+            rows.append({"task": task, "agent": label, "variant": "", "seeds": base["episodes"],
+                         "converged_runs": None, "episodes_to_converge_median": None,
+                         "episodes_to_converge_min": None, "episodes_to_converge_max": None,
+                         "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
+                         "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
+                         "rms_vs_los_pid": ratio, "seeds_lost_start_last3": None})
     return rows
 
 
