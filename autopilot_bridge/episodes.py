@@ -57,6 +57,39 @@ def fixed_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartP
     return poses
 
 
+SELECTION_NOISE_SEED = 910_000
+"""Simulator noise seed of policy-selection start i (1-based): SELECTION_NOISE_SEED + i."""
+
+
+def selection_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartPose]:
+    """Policy-selection starts (agent.policy_selection_starts): the two ends of the training
+    offset range, on both sides (+max, -min, -max, +min, then again), never the mid-range offset
+    the evaluation starts use, so the policy reported is not chosen on the starts it is judged on."""
+    start = path.paper_point(*path.start)
+    course = start.tangent_course
+    ends = [(1, cfg.start_offset_max_m), (-1, cfg.start_offset_min_m),
+            (-1, cfg.start_offset_max_m), (1, cfg.start_offset_min_m)]
+    poses = []
+    for i in range(count):
+        side, distance = ends[i % len(ends)]
+        offset = side * distance
+        poses.append(StartPose(start.north - offset * math.sin(course), start.east + offset * math.cos(course),
+                               wrap_angle(course + math.radians(cfg.start_heading_error_deg)),
+                               cfg.start_speed, offset))
+    return poses
+
+
+LOST_MEAN_ABS_D_M = 5.0
+"""A set of greedy episodes whose mean |d| is above this lost a start (LOS+PID: ~1.3 m)."""
+
+
+def lost_start(terminations: str, mean_abs_d_m: float) -> bool:
+    """A set of greedy episodes (an evaluation, a policy selection) lost a start: one of them did
+    not reach the path end (left the corridor or hit the step cap), or their mean |d| is above
+    LOST_MEAN_ABS_D_M."""
+    return any(t != "path_end" for t in terminations.split()) or mean_abs_d_m > LOST_MEAN_ABS_D_M
+
+
 def fly_episode(bridge, policy: Callable[[Any], float], pose: StartPose, cfg: EpisodeConfig,
                 noise_seed: int = 0) -> dict[str, Any]:
     """One episode under a fixed policy (obs -> rudder rad), no learning: the evaluation metrics

@@ -26,7 +26,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from learner.experiment import AGENTS, lost_start, read_csv  # noqa: E402
+from autopilot_bridge.episodes import lost_start  # noqa: E402
+from learner.experiment import AGENTS, read_csv  # noqa: E402
 from learner.experiment import run_figures as experiment_run_figures  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"

@@ -11,6 +11,9 @@ zip file whose pickle holds only tensors, ints, floats, strings, None, lists and
                      exploration RNG, the step and update counters
     credit           HumanCredit's step spans (transition id, start, end vehicle time)
     start_rng        the RNG of the episodes' start poses
+    policy           the policy `learn --eval` flies: kept (whether policy selection kept a
+                     network), episode (trained up to), network (its weights; the online network
+                     when nothing was kept)
 
 RNG states are numpy bit_generator states (dicts of ints). Python's `random` and torch's RNG are
 not in it: nothing the learner decides after start-up draws from them.
@@ -21,6 +24,8 @@ stored, CRCs right: truncation and flipped bits); the pickle's opcodes, read wit
 (only torch's tensor-rebuild globals may appear); torch.load(weights_only=True); then every key,
 type, dtype and shape against the agent built from the config. Any failure is a CheckpointError
 naming the file and what is wrong.
+
+A version 1 file (before `policy`) reads as one whose policy is its online network.
 
 Checkpoints written before this format were full pickles ("auv-sil-learner-1"). They are refused;
 `auv-sil convert-checkpoint OLD NEW` reads one, allowing only the numpy array globals such a file
@@ -50,7 +55,8 @@ from auv_sil.config import config_to_dict
 from learner.dqn import CHECKPOINT_FORMAT, DQNAgent, as_arrays, as_tensors
 
 MAGIC = "auv-sil learner checkpoint"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: no policy (its online network is the policy)
 LEGACY_FORMAT = "auv-sil-learner-1"  # the full pickles written before VERSION 1
 KINDS = ("dqne", "dqnh", "dqnhe")
 SLACK_BYTES = 16 << 20  # pickle overhead, config text and credit spans on top of the arrays
@@ -82,12 +88,19 @@ class Invalid(Exception):
 
 
 # ------------------------------------------------------------------------------------ writing
-def snapshot(config: Any, episode: int, agent: DQNAgent, credit: Any, start_rng: np.random.Generator) -> dict[str, Any]:
-    """Everything a resume needs, as plain data (numpy arrays not yet tensors)."""
+def snapshot(config: Any, episode: int, agent: DQNAgent, credit: Any, start_rng: np.random.Generator,
+             policy: tuple[int, Any] | None = None) -> dict[str, Any]:
+    """Everything a resume needs, as plain data (numpy arrays not yet tensors). `policy`: the
+    kept policy's (episode, network), or None (the online network is the policy)."""
+    state = agent.state_dict()
+    if policy is None:
+        kept = {"kept": False, "episode": episode, "network": [p.copy() for p in state["q_network"]]}
+    else:
+        kept = {"kept": True, "episode": policy[0], "network": [p.copy() for layer in policy[1] for p in layer]}
     return {"magic": MAGIC, "version": VERSION, "episode": episode, "kind": config.agent.kind,
             "config_yaml": yaml.safe_dump(config_to_dict(config), sort_keys=False),
-            "agent": agent.state_dict(), "credit": credit.state_dict(),
-            "start_rng": copy.deepcopy(start_rng.bit_generator.state)}
+            "agent": state, "credit": credit.state_dict(),
+            "start_rng": copy.deepcopy(start_rng.bit_generator.state), "policy": kept}
 
 
 def write(path: Path, payload: dict[str, Any]) -> None:
@@ -244,9 +257,13 @@ def _validated(path: Path, payload: Any, agent: DQNAgent, kind: str | None) -> d
     try:
         if not isinstance(payload, dict) or payload.get("magic") != MAGIC:
             raise Invalid("not an auv-sil checkpoint (no auv-sil magic)")
-        if payload.get("version") != VERSION:
-            raise Invalid(f"checkpoint format {payload.get('version')!r}, this auv-sil reads {VERSION}")
+        if payload.get("version") not in READABLE_VERSIONS:
+            raise Invalid(f"checkpoint format {payload.get('version')!r}, this auv-sil reads "
+                          f"{' and '.join(map(str, READABLE_VERSIONS))}")
         _check_network_fits(payload, agent)
+        if payload["version"] == 1 and "policy" not in payload:  # before policy selection
+            payload = {**payload, "version": VERSION, "policy": {
+                "kept": False, "episode": payload.get("episode"), "network": list(_at(payload, "agent.q_network"))}}
         _check(payload, payload_spec(agent, _replay_rows(payload, agent)), "")
         if kind is not None and payload["kind"] != kind:
             raise Invalid(f"made for agent {payload['kind']}, this run is {kind}")
@@ -315,6 +332,13 @@ class Count:
     def check(self, value: Any, where: str) -> None:
         if type(value) is not int or not 0 <= value < self.limit:
             raise Invalid(f"{where}: must be an int in [0, {self.limit}), got {_brief(value)}")
+
+
+@dataclass(frozen=True)
+class Flag:
+    def check(self, value: Any, where: str) -> None:
+        if type(value) is not bool:
+            raise Invalid(f"{where}: must be true or false, got {_brief(value)}")
 
 
 @dataclass(frozen=True)
@@ -419,6 +443,7 @@ def payload_spec(agent: DQNAgent, replay_rows: int) -> dict[str, Any]:
         },
         "credit": {"spans": ListOf([Count(), Number(), Number()], limit=SLACK_BYTES // 32)},
         "start_rng": rng,
+        "policy": {"kept": Flag(), "episode": Count(), "network": network},
     }
 
 
@@ -446,11 +471,11 @@ def convert(old: Path, new: Path, config: Any, agent: DQNAgent) -> dict[str, Any
         raise CheckpointError(f"{old}: already in the current checkpoint format; nothing to convert")
     if not isinstance(legacy, dict) or legacy.get("format") != LEGACY_FORMAT:
         raise CheckpointError(f"{old}: not an old-format auv-sil checkpoint (no '{LEGACY_FORMAT}' format tag)")
-    payload = {"magic": MAGIC, "version": VERSION, "episode": legacy.get("episode"), "kind": legacy.get("kind"),
+    payload = {"magic": MAGIC, "version": 1, "episode": legacy.get("episode"), "kind": legacy.get("kind"),
                "config_yaml": yaml.safe_dump(config_to_dict(config), sort_keys=False),
                "agent": legacy.get("agent"), "credit": legacy.get("credit"),
                "start_rng": legacy.get("start_rng")}
-    _validated(old, as_tensors(payload), agent, None)
+    payload = _validated(old, as_tensors(payload), agent, None)  # as version 1: the online network is the policy
     write(new, payload)
     read(new, agent)  # what was written is what `learn` will read
     return {"command": "convert-checkpoint", "old": str(old), "new": str(new),

@@ -30,6 +30,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from autopilot_bridge.episodes import LOST_MEAN_ABS_D_M, lost_start
+
 log = logging.getLogger("learner.experiment")
 
 REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -234,7 +236,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-CONVERGED_MAX_ERROR_M = 5.0
+CONVERGED_MAX_ERROR_M = LOST_MEAN_ABS_D_M
 
 
 def episodes_to_converge(evals: list[tuple[int, float]]) -> int | None:
@@ -271,12 +273,6 @@ def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list
     rows = read_csv(plan.out / "runs" / job.name / "eval.csv")
     return ([(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows],
             [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""])
-
-
-def lost_start(evaluation_terminations: str, mean_abs_d_m: float) -> bool:
-    """An evaluation lost a start: one of its greedy episodes did not reach the path end (left
-    the corridor or hit the step cap), or its mean |d| is above CONVERGED_MAX_ERROR_M."""
-    return any(t != "path_end" for t in evaluation_terminations.split()) or mean_abs_d_m > CONVERGED_MAX_ERROR_M
 
 
 def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:

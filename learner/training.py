@@ -33,12 +33,13 @@ from autopilot_bridge.bridge import Bridge
 from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
-from autopilot_bridge.episodes import EVAL_NOISE_SEED, fixed_start_poses, fly_episode, start_pose, termination
+from autopilot_bridge.episodes import (EVAL_NOISE_SEED, SELECTION_NOISE_SEED, fixed_start_poses, fly_episode,
+                                       lost_start, selection_start_poses, start_pose, termination)
 from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
-from learner.dqn import DQNAgent, copy_params, forward
+from learner.dqn import DQNAgent, copy_params, forward, paired
 from learner.station_link import StationLink
 
 log = logging.getLogger("learner")
@@ -48,11 +49,14 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
-         "policy_change"]
-"""eval.csv columns. policy_change: the fraction of recent states (every 5th of the last 10,000
-stored: where the current policy goes) whose greedy action differs from the previous evaluation's
-network (blank at the first evaluation and after a resume): how much the policy moved between the
-two evaluations where it matters."""
+         "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps"]
+"""eval.csv columns. The eval_ columns judge the policy: the newest network, or with
+agent.policy_selection_starts the kept one, trained up to episode `policy_episode`. The selection_
+columns are the newest network's episodes from the selection starts (blank without selection).
+policy_change: the fraction of recent states (every 5th of the last 10,000 stored: where the
+current policy goes) whose greedy action under the newest network differs from the previous
+evaluation's (blank at the first evaluation and after a resume): how much training moved the
+policy between the two evaluations where it matters."""
 
 
 def new_agent(config: Any) -> DQNAgent:
@@ -92,6 +96,8 @@ class Learner:
         self.clock_anomalies = 0  # steps over which the vehicle clock did not advance
         self.link_losses = 0
         self.params_at_last_eval: Any = None  # the network the previous evaluation judged (policy_change)
+        self.policy_episode: int | None = None  # the kept policy's episode (None: the newest network)
+        self.policy_params: Any = None  # its network, with policy selection
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
@@ -124,7 +130,8 @@ class Learner:
             return
         self._checkpointed = state
         checkpoints.write(self.run_dir / CHECKPOINT, checkpoints.snapshot(
-            self.config, self.episode, self.agent, self.credit, self.start_rng))
+            self.config, self.episode, self.agent, self.credit, self.start_rng,
+            policy=None if self.policy_episode is None else (self.policy_episode, self.policy_params)))
         log.info("checkpoint written after episode %d", self.episode)
         self.recorder.log_event(f"checkpoint after episode {self.episode}")
 
@@ -134,6 +141,9 @@ class Learner:
         self.credit.load_state_dict(payload["credit"])
         self.start_rng.bit_generator.state = payload["start_rng"]
         self.episode = payload["episode"]
+        policy = payload["policy"]
+        if policy["kept"]:
+            self.policy_episode, self.policy_params = policy["episode"], paired(policy["network"])
 
     # ----------------------------------------------------------------- loop
     def run(self, episodes: int) -> dict[str, Any]:
@@ -188,6 +198,7 @@ class Learner:
             "interrupted": self.stop_requested, "lockstep": self.bridge.lockstep,
             "real_vehicle": self.bridge.real_vehicle,
             "final_mean_abs_d_m": rows[-1]["mean_abs_d_m"] if rows else None,
+            "policy_episode": self.episode if self.policy_episode is None else self.policy_episode,
             "best_mean_abs_d_m": min((r["mean_abs_d_m"] for r in rows), default=None),
             "steps": self.agent.steps, "updates": self.agent.updates,
             "human_refused": self.station.refused if self.station else 0,
@@ -233,9 +244,12 @@ class Learner:
                     self.station.poll(0.0)
 
     def evaluate_now(self) -> dict[str, Any]:
-        """Greedy evaluation from the fixed starts; a row of eval.csv."""
+        """Policy selection (if on), then the policy's greedy evaluation from the fixed starts; a
+        row of eval.csv."""
+        selection = self._select_policy()
+        params = self.agent.params if self.policy_episode is None else self.policy_params
         poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
-        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode)
+        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode, params)
                    for i, pose in enumerate(poses, start=1)]
         row = {"episode": self.episode,
                "eval_mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
@@ -243,7 +257,9 @@ class Learner:
                "eval_rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
                "eval_terminations": " ".join(r["termination"] for r in results),
                "eval_steps": sum(r["steps"] for r in results),
-               "policy_change": self._policy_change()}
+               "policy_change": self._policy_change(),
+               "policy_episode": self.episode if self.policy_episode is None else self.policy_episode,
+               **selection}
         path = self.run_dir / "eval.csv"
         new_file = not path.exists()
         with open(path, "a", newline="") as f:
@@ -253,6 +269,24 @@ class Learner:
             writer.writerow(row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
+
+    def _select_policy(self) -> dict[str, Any]:
+        """Fly the newest network greedily from the selection starts and keep it as the policy
+        if it loses none of them; the selection columns of EVALS."""
+        count = self.agent.cfg.policy_selection_starts
+        if not count:
+            return {"selection_mean_abs_d_m": "", "selection_terminations": "", "selection_steps": ""}
+        poses = selection_start_poses(self.bridge.path, self.config.episode, count)
+        results = [greedy_episode(self.bridge, self.agent, pose, SELECTION_NOISE_SEED + i, self.config.episode)
+                   for i, pose in enumerate(poses, start=1)]
+        mean_abs_d = round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4)
+        terminations = " ".join(r["termination"] for r in results)
+        if not lost_start(terminations, mean_abs_d):
+            self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
+        log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
+                 mean_abs_d, terminations, self.policy_episode)
+        return {"selection_mean_abs_d_m": mean_abs_d, "selection_terminations": terminations,
+                "selection_steps": sum(r["steps"] for r in results)}
 
     def _policy_change(self) -> float | str:
         """policy_change of EVALS, and remember the network for the next evaluation."""
@@ -462,26 +496,32 @@ def _write_track(path: Path, rows: list[list[float]]) -> None:
         writer.writerows(rows)
 
 
-def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any) -> dict[str, Any]:
-    """One episode with the greedy policy and no learning; the evaluation metrics."""
-    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(agent.greedy_action(obs.state)),
+def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any,
+                   params: Any = None) -> dict[str, Any]:
+    """One episode with the greedy policy of `params` (default: the agent's online network) and
+    no learning; the evaluation metrics."""
+    params = agent.params if params is None else params
+    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(int(forward(params, agent.network_input(obs.state)).argmax())),
                        pose, episode_cfg, noise_seed)
 
 
 def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
     """Greedy episodes of a saved agent from the fixed evaluation starts; no learning."""
     agent = new_agent(config)
-    agent.load_state_dict(checkpoints.read(checkpoint_path, agent)["agent"])
+    payload = checkpoints.read(checkpoint_path, agent)
+    agent.load_state_dict(payload["agent"])
+    policy = paired(payload["policy"]["network"])  # the kept policy (policy selection), else the newest network
     bridge = Bridge(config, master)
     results = []
     try:
         bridge.connect()
         poses = fixed_start_poses(bridge.path, config.episode, episodes)
         for i, pose in enumerate(poses, start=1):
-            results.append({"episode": i, **greedy_episode(bridge, agent, pose, EVAL_NOISE_SEED + i, config.episode)})
+            results.append({"episode": i, **greedy_episode(bridge, agent, pose, EVAL_NOISE_SEED + i, config.episode, policy)})
     finally:
         bridge.close()
-    return {"command": "learn --eval", "checkpoint": str(checkpoint_path), "episodes": results,
+    return {"command": "learn --eval", "checkpoint": str(checkpoint_path),
+            "policy_episode": payload["policy"]["episode"], "episodes": results,
             "mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4)}
 
 

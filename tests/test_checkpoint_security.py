@@ -175,6 +175,8 @@ BROKEN = {  # name -> (writes the file, words the one-line refusal must contain)
         1, p["agent"]["q_network"][1].double())), "dtype"),
     "missing_key": (lambda good, dest, marker: tampered(good, dest, lambda p: p["agent"].pop("optimizer")),
                     "agent.optimizer: missing"),
+    "policy_of_another_shape": (lambda good, dest, marker: tampered(good, dest, lambda p: p["policy"]["network"].__setitem__(
+        0, torch.zeros(3, 3))), "policy.network"),
 }
 
 
@@ -315,6 +317,20 @@ def test_an_old_checkpoint_is_refused_then_converted_on_request(trained, tmp_pat
     assert _flat(converted) == _flat(original)
     out = summary_of(learn(tmp_path, port, "--eval", str(new), "--episodes", "1"))
     assert out["command"] == "learn --eval" and len(out["episodes"]) == 1
+
+
+def test_a_version_1_checkpoint_reads_with_its_online_network_as_the_policy(trained, tmp_path):
+    run_dir, _ = trained
+    v1 = tmp_path / "v1.pt"
+
+    def as_version_1(payload: dict) -> None:  # what auv-sil wrote before policy selection
+        payload.pop("policy")
+        payload["version"] = 1
+    tampered(run_dir / "checkpoint.pt", v1, as_version_1)
+    payload = checkpoint.read(v1, new_agent(config_of(run_dir)))
+    assert payload["version"] == checkpoint.VERSION
+    assert payload["policy"]["kept"] is False and payload["policy"]["episode"] == payload["episode"]
+    assert all(np.array_equal(a, b) for a, b in zip(payload["policy"]["network"], payload["agent"]["q_network"], strict=True))
 
 
 def test_convert_checkpoint_refuses_a_hostile_old_format_file(trained, tmp_path):

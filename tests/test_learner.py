@@ -65,6 +65,48 @@ def test_dqne_run_writes_config_metrics_checkpoint_and_tlog(tmp_path, sim):
     assert log.recv_match(type="SIM_STATE") is not None
 
 
+def evaluations(run_dir: Path) -> list[dict]:
+    with open(run_dir / "eval.csv") as f:
+        return list(csv.DictReader(f))
+
+
+# One rudder action, starts on the path: every network flies the same episode, straight to the
+# path end, and passes policy selection; a step cap of 5 makes every network lose every start.
+SELECTION = ["--set", "agent.policy_selection_starts=2", "--set", "episode.eval_every=1",
+             "--set", "agent.rudder_actions_deg=[0.0]", "--set", "episode.start_offset_min_m=0",
+             "--set", "episode.start_offset_max_m=0"]
+
+
+def test_policy_selection_keeps_the_newest_network_that_loses_no_selection_start(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir), *SELECTION))
+    out = summary_of(learn(tmp_path, sim, "--episodes", "2", "--resume", str(run_dir), "--set", "episode.max_steps=5"))
+    first, second = evaluations(run_dir)
+    assert first["selection_terminations"] == "path_end path_end" and first["policy_episode"] == "1"
+    # the newest network lost both selection starts: the evaluation judges episode 1's network
+    assert second["selection_terminations"] == "step_limit step_limit" and second["policy_episode"] == "1"
+    assert int(second["selection_steps"]) == 10 and out["policy_episode"] == 1
+
+    from learner import checkpoint
+    from learner.training import new_agent
+    from auv_sil.config import load_config
+    agent = new_agent(load_config(str(run_dir / "config.yaml")))
+    payload = checkpoint.read(run_dir / "checkpoint.pt", agent)
+    assert payload["policy"]["kept"] is True and payload["policy"]["episode"] == 1 and payload["episode"] == 2
+    assert any((a != b).any() for a, b in zip(payload["policy"]["network"], payload["agent"]["q_network"]))
+    flown = summary_of(learn(tmp_path, sim, "--eval", str(run_dir / "checkpoint.pt"), "--episodes", "1",
+                             "--config", str(run_dir / "config.yaml")))
+    assert flown["policy_episode"] == 1
+
+
+def test_without_policy_selection_every_evaluation_judges_the_newest_network(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    out = summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--run-dir", str(run_dir),
+                           *SELECTION, "--set", "agent.policy_selection_starts=0"))
+    assert [(r["policy_episode"], r["selection_terminations"]) for r in evaluations(run_dir)] == [("1", ""), ("2", "")]
+    assert out["policy_episode"] == 2
+
+
 def comparable(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in rows]
 

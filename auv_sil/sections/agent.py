@@ -85,6 +85,12 @@ class AgentConfig:
     """Divide the state by typical magnitudes (`autopilot_bridge.features.STATE_SCALE`: d 10 m,
     angles 1 rad, yaw rate 0.1 rad/s, rudder 0.35 rad) before the network: raw SI, a yaw rate of
     0.09 rad/s sits next to a d of 15 m and barely moves the first layer. None: from the preset."""
+    policy_selection_starts: int = 0
+    """learn: before each greedy evaluation, fly the newest network from this many other fixed
+    starts (`episodes.selection_start_poses`: the ends of the training offset range, never the
+    evaluation starts); a network that loses none of them becomes the kept policy, which the
+    evaluation reports, `learn --eval` flies and the checkpoint's `policy` holds. Training goes on
+    with the newest network either way. 0: the policy is always the newest network (the paper)."""
     epsilon_start: float = 1.0
     """Exploration rate in episode 0."""
     epsilon_end: float = 0.05
@@ -129,6 +135,7 @@ class AgentConfig:
                 f"must be in (0, 1], got {self.target_tau}")
         for key in ("epsilon_start", "epsilon_end"):
             require(0 <= getattr(self, key) <= 1, key, f"must be in [0, 1], got {getattr(self, key)}")
+        require(0 <= self.policy_selection_starts <= 16, "policy_selection_starts", "must be in [0, 16]")
         require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")
         require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
