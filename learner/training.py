@@ -49,10 +49,14 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
-         "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps"]
+         "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps",
+         "newest_mean_abs_d_m", "newest_rms_cross_track_m", "newest_terminations"]
 """eval.csv columns. The eval_ columns judge the policy: the newest network, or with
 agent.policy_selection_starts the kept one, trained up to episode `policy_episode`. The selection_
-columns are the newest network's episodes from the selection starts (blank without selection).
+columns are the newest network's episodes from the selection starts (blank without selection);
+the newest_ columns its evaluation from the same starts as eval_, when the policy is an older
+network (else blank: eval_ is the newest's): what the run would report without selection, as
+training does not depend on it. selection_steps counts both.
 policy_change: the fraction of recent states (every 5th of the last 10,000 stored: where the
 current policy goes) whose greedy action under the newest network differs from the previous
 evaluation's (blank at the first evaluation and after a resume): how much training moved the
@@ -244,22 +248,23 @@ class Learner:
                     self.station.poll(0.0)
 
     def evaluate_now(self) -> dict[str, Any]:
-        """Policy selection (if on), then the policy's greedy evaluation from the fixed starts; a
-        row of eval.csv."""
+        """Policy selection (if on), then the policy's greedy evaluation from the fixed starts (and
+        the newest network's, when the policy is an older one); a row of eval.csv."""
         selection = self._select_policy()
-        params = self.agent.params if self.policy_episode is None else self.policy_params
-        poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
-        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode, params)
-                   for i, pose in enumerate(poses, start=1)]
+        newest_is_policy = self.policy_episode in (None, self.episode)
+        judged = self._evaluation(self.agent.params if newest_is_policy else self.policy_params)
+        newest = {} if newest_is_policy else self._evaluation(self.agent.params)
+        if newest:
+            selection["selection_steps"] += newest["steps"]
         row = {"episode": self.episode,
-               "eval_mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
-               # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
-               "eval_rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
-               "eval_terminations": " ".join(r["termination"] for r in results),
-               "eval_steps": sum(r["steps"] for r in results),
+               "eval_mean_abs_d_m": judged["mean_abs_d_m"], "eval_rms_cross_track_m": judged["rms_cross_track_m"],
+               "eval_terminations": judged["terminations"], "eval_steps": judged["steps"],
                "policy_change": self._policy_change(),
                "policy_episode": self.episode if self.policy_episode is None else self.policy_episode,
-               **selection}
+               **selection,
+               "newest_mean_abs_d_m": newest.get("mean_abs_d_m", ""),
+               "newest_rms_cross_track_m": newest.get("rms_cross_track_m", ""),
+               "newest_terminations": newest.get("terminations", "")}
         path = self.run_dir / "eval.csv"
         new_file = not path.exists()
         with open(path, "a", newline="") as f:
@@ -269,6 +274,17 @@ class Learner:
             writer.writerow(row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
+
+    def _evaluation(self, params: Any) -> dict[str, Any]:
+        """The greedy episodes of `params` from the fixed evaluation starts, summed up."""
+        poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
+        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode, params)
+                   for i, pose in enumerate(poses, start=1)]
+        return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
+                # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
+                "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
+                "terminations": " ".join(r["termination"] for r in results),
+                "steps": sum(r["steps"] for r in results)}
 
     def _select_policy(self) -> dict[str, Any]:
         """Fly the newest network greedily from the selection starts and keep it as the policy

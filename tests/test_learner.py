@@ -85,7 +85,8 @@ def test_policy_selection_keeps_the_newest_network_that_loses_no_selection_start
     assert first["selection_terminations"] == "path_end path_end" and first["policy_episode"] == "1"
     # the newest network lost both selection starts: the evaluation judges episode 1's network
     assert second["selection_terminations"] == "step_limit step_limit" and second["policy_episode"] == "1"
-    assert int(second["selection_steps"]) == 10 and out["policy_episode"] == 1
+    assert int(second["selection_steps"]) == 20 and out["policy_episode"] == 1  # 2 starts, then the newest's evaluation
+    assert second["newest_terminations"] == "step_limit step_limit" and first["newest_terminations"] == ""
 
     from learner import checkpoint
     from learner.training import new_agent
