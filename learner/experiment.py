@@ -196,12 +196,15 @@ def episodes_done(plan: Plan) -> int:
 
 
 def sweep_steps(plan: Plan) -> dict[str, int]:
-    """Lockstep steps the sweep's runs took: training (metrics.csv) and greedy evaluation (eval.csv)."""
-    steps = {"training": 0, "evaluation": 0}
+    """Lockstep steps the sweep's runs took: training (metrics.csv), greedy evaluation and policy
+    selection (eval.csv)."""
+    steps = {"training": 0, "evaluation": 0, "selection": 0}
     for job in plan.jobs:
         run_dir = plan.out / "runs" / job.name
         steps["training"] += sum(int(r["steps"]) for r in read_csv(run_dir / "metrics.csv"))
-        steps["evaluation"] += sum(int(r.get("eval_steps") or 0) for r in read_csv(run_dir / "eval.csv"))
+        for row in read_csv(run_dir / "eval.csv"):
+            steps["evaluation"] += int(row.get("eval_steps") or 0)
+            steps["selection"] += int(row.get("selection_steps") or 0)
     return steps
 
 
@@ -273,6 +276,13 @@ def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list
     rows = read_csv(plan.out / "runs" / job.name / "eval.csv")
     return ([(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows],
             [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""])
+
+
+def without_selection(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """eval.csv rows as the run would have written them without policy selection: the newest
+    network's evaluation wherever the policy was an older one (training does not depend on it)."""
+    return [{**r, **{f"eval_{k}": r[f"newest_{k}"] for k in ("mean_abs_d_m", "rms_cross_track_m", "terminations")}}
+            if r.get("newest_terminations") else r for r in rows]
 
 
 def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:

@@ -17,7 +17,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from auv_sil.config import load_config
-from learner.experiment import ABLATIONS, ablation_names, ablation_plan, config_file, episodes_to_converge
+from learner.experiment import (ABLATIONS, ablation_names, ablation_plan, config_file, episodes_to_converge,
+                                run_figures, without_selection)
 
 
 def test_quick_experiment_produces_every_artefact(tmp_path):
@@ -49,6 +50,7 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
             assert (run / "trajectories" / "episode_0001.csv").exists()
     # the sweep's cost: every step of every run, and the CPU of the runs' processes
     assert summary["steps"]["training"] == training_steps and summary["steps"]["evaluation"] > 0
+    assert summary["steps"]["selection"] == 0  # no policy selection unless asked for
     assert summary["cpu_s"] > 0
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)", "los-pid (evaluation starts)"}
@@ -79,6 +81,21 @@ def test_episodes_to_converge_is_the_first_evaluation_that_stays_near_the_final_
     assert episodes_to_converge([(5, 1.0), (10, 1.1), (15, 1.2)]) == 5
     assert episodes_to_converge([(5, 12.0), (10, 11.0), (15, 10.0)]) is None  # never good enough
     assert episodes_to_converge([(5, 1.0)]) is None
+
+
+def test_a_run_with_policy_selection_also_gives_its_figures_without_it():
+    def row(episode, d, terminations, newest_d="", newest_terminations=""):
+        return {"episode": str(episode), "eval_mean_abs_d_m": str(d), "eval_rms_cross_track_m": str(d + 1),
+                "eval_terminations": terminations, "newest_mean_abs_d_m": str(newest_d),
+                "newest_rms_cross_track_m": str(newest_d + 1) if newest_d != "" else "",
+                "newest_terminations": newest_terminations}
+    # episode 30's newest network lost a start; selection kept episode 25's, which the evaluation flew
+    rows = [row(20, 1.5, "path_end path_end"), row(25, 1.4, "path_end path_end"),
+            row(30, 1.4, "path_end path_end", 11.0, "corridor path_end")]
+    selected, newest = run_figures(rows), run_figures(without_selection(rows))
+    assert selected["lost_last3"] is False and selected["converged"] == 20
+    assert newest["lost_last3"] is True and newest["converged"] is None  # final level (1.4 + 11) / 2 > 5 m
+    assert without_selection(rows)[:2] == rows[:2]
 
 
 def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_overrides(tmp_path):
