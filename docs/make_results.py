@@ -1,16 +1,19 @@
 """Regenerate docs/results/ from finished `auv-sil experiment` sweeps: the two agent presets on
 both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
 
-    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR
+    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR [--selection SWEEP]
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
-starts); DIR holds one experiment --out per ablation variant (names in VARIANTS). Writes, under
+starts); DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
+agent.policy_selection_starts=4); --selection is a sweep of the improved preset with policy
+selection (any of its cells: they are added to the tables as rows of their own). Writes, under
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
 presets.md (the headline table against the issue's targets and the two presets side by side),
-tuning.md (the ablation), greedy_evaluations.png (median greedy evaluation per episode, both
-presets), and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->
-markers of docs/results/README.md and README.md. Everything here is read from the runs' own
+tuning.md (the ablation), selection.md (policy selection on the tuning seeds, the same runs with
+and without it), greedy_evaluations.png (median greedy evaluation per episode, both
+presets), and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->,
+<!-- selection --> markers of docs/results/README.md and README.md. Everything here is read from the runs' own
 files; nothing is typed in.
 """
 
@@ -29,8 +32,10 @@ sys.path.insert(0, str(REPO))
 from autopilot_bridge.episodes import lost_start  # noqa: E402
 from learner.experiment import AGENTS, read_csv  # noqa: E402
 from learner.experiment import run_figures as experiment_run_figures  # noqa: E402
+from learner.experiment import without_selection  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"
+SELECTION = "improved + policy selection"  # the sweep of --selection, in tables
 TASKS = ("line", "sinusoid")
 
 # the issue's bar for the improved preset: converged runs (of 10), median episodes, RMS / LOS+PID's
@@ -58,8 +63,10 @@ def runs_of(out: Path) -> list[Path]:
     return sorted(p for p in (out / "runs").iterdir() if (p / "done.json").exists())  # finished runs only
 
 
-def evaluations(run: Path, up_to: int | None = None) -> list[dict[str, str]]:
+def evaluations(run: Path, up_to: int | None = None, selection: bool = True) -> list[dict[str, str]]:
+    """A run's eval.csv rows (up to an episode); selection False: as without policy selection."""
     rows = read_csv(run / "eval.csv")
+    rows = rows if selection else without_selection(rows)
     return [r for r in rows if up_to is None or int(r["episode"]) <= up_to]
 
 
@@ -77,8 +84,8 @@ def same_start_rms(out: Path, task: str) -> float:
     return json.loads((out / "baseline" / f"{task}_eval_starts.json").read_text())["rms_cross_track_m"]
 
 
-def group(runs: list[Path], up_to: int | None = None) -> dict[str, object]:
-    figures = [run_figures(evaluations(r, up_to)) for r in runs]
+def group(runs: list[Path], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
+    figures = [run_figures(evaluations(r, up_to, selection)) for r in runs]
     reached = [f["converged"] for f in figures if f["converged"] is not None]
     changes = [f["policy_change_last3"] for f in figures if f["policy_change_last3"] is not None]
     return {"seeds": len(figures), "converged": len(reached),
@@ -104,21 +111,23 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
              "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
              "|---|---|---|---|---|---|---|"]
     improved = sweeps["improved"]
+    variants = [("", improved)] + [(", policy selection", sweeps[SELECTION])] * (SELECTION in sweeps)
     for task in TASKS:
         reference = same_start_rms(improved, task)
         for agent in AGENTS:
-            runs = [r for r in runs_of(improved) if r.name.startswith(f"{task}__{agent}__")]
-            if not runs:
-                continue
-            g = group(runs)
-            n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
-            ratio = g["final_rms"] / reference
-            n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
-            met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
-                   and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
-            lines.append(f"| {task} | {agent.upper()} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
-                         f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
-                         f"{g['lost_last3']} | {'yes' if met else 'no'} |")
+            for label, out in variants:
+                runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                if not runs:
+                    continue
+                g = group(runs)
+                n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
+                ratio = g["final_rms"] / reference
+                n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
+                met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
+                       and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
+                lines.append(f"| {task} | {agent.upper()}{label} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
+                             f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
+                             f"{g['lost_last3']} | {'yes' if met else 'no'} |")
     lines += ["", "## Both presets side by side (the same seeds, budgets and settings otherwise)", "",
               "| task | agent | preset | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
               "final greedy RMS xte (m) | RMS / LOS+PID's | lost start in last 3 | evaluations after episode 10 "
@@ -138,6 +147,38 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
         base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
         lines.append(f"| {task} | LOS+PID (evaluation starts) | | | | {base['mean_abs_d_m']:.2f} | "
                      f"{base['rms_cross_track_m']:.2f} | 1.00 | | |")
+    return "\n".join(lines) + "\n"
+
+
+EVAL_COLUMNS = ("episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations")
+
+
+def same_training(selection: Path, improved: Path) -> tuple[int, int]:
+    """(runs of the selection sweep that the improved sweep also has, those whose evaluations
+    without selection are the improved sweep's, value for value): policy selection does not
+    change training, so they must all be."""
+    def judged(run: Path, selection: bool) -> list[tuple[str, ...]]:
+        return [tuple(r[c] for c in EVAL_COLUMNS) for r in evaluations(run, selection=selection)]
+    pairs = [(run, improved / "runs" / run.name) for run in runs_of(selection)
+             if (improved / "runs" / run.name / "done.json").exists()]
+    return len(pairs), sum(judged(run, False) == judged(twin, True) for run, twin in pairs)
+
+
+def selection_table(tuning: Path, references: dict[str, float]) -> str:
+    """Policy selection on the tuning seeds: the same runs with and without it."""
+    out = tuning / "sel4"
+    lines = ["| task (30 episodes) | policy | seeds | converged | episodes to converge, median [min-max] | "
+             "final greedy mean abs d (m) | final greedy RMS / LOS+PID's | seeds with a lost start in the last 3 "
+             "evaluations | evaluations after episode 10 with a lost start |", "|---|---|---|---|---|---|---|---|---|"]
+    for task in TASKS:
+        runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__")]
+        for selection, what in ((False, "newest network (no selection)"), (True, "policy selection, 4 starts")):
+            if not runs:
+                continue
+            g = group(runs, selection=selection)
+            lines.append(f"| {task} | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | {converge_text(g)} | "
+                         f"{g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | {g['lost_last3']} | "
+                         f"{g['lost_after_10']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -240,10 +281,14 @@ def main() -> None:
     parser.add_argument("--improved", type=Path, required=True)
     parser.add_argument("--paper", type=Path, required=True)
     parser.add_argument("--tuning", type=Path, required=True)
+    parser.add_argument("--selection", type=Path, help="a sweep of the improved preset with "
+                        "agent.policy_selection_starts=4 (any of its cells)")
     args = parser.parse_args()
     sweeps = {"improved": args.improved, "paper": args.paper}
+    if args.selection:
+        sweeps[SELECTION] = args.selection
     for preset, out in sweeps.items():
-        copy_sweep(out, preset)
+        copy_sweep(out, "selection" if preset == SELECTION else preset)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
     references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
@@ -253,6 +298,12 @@ def main() -> None:
     fill(RESULTS / "README.md", "bar", bar.split("\n", 1)[1])
     fill(RESULTS / "README.md", "side-by-side", side_by_side.split("\n", 1)[1])
     fill(RESULTS / "README.md", "tuning", tuning)
+    selection = selection_table(args.tuning, references)
+    (RESULTS / "selection.md").write_text(selection)
+    fill(RESULTS / "README.md", "selection", selection)
+    if args.selection:
+        runs, same = same_training(args.selection, args.improved)
+        print(f"policy selection sweep: {same} of {runs} runs judged without selection exactly as the improved sweep")
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())
