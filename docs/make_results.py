@@ -248,7 +248,9 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
     return path
 
 
-def copy_sweep(out: Path, preset: str) -> None:
+def copy_sweep(out: Path, preset: str, summaries: bool = True) -> None:
+    """A sweep's eval.csv files and figures under docs/results/<preset>/ (and its summary: a sweep
+    whose cells were run by several experiments has only the last one's)."""
     for task in TASKS:
         dest = RESULTS / preset / task
         if dest.exists():
@@ -262,7 +264,7 @@ def copy_sweep(out: Path, preset: str) -> None:
             if source.exists():
                 shutil.copy(source, dest / source.name)
     for name in ("summary.md", "summary.json", "summary.csv"):
-        if (out / name).exists():
+        if summaries and (out / name).exists():
             shutil.copy(out / name, RESULTS / preset / name)
 
 
@@ -288,7 +290,7 @@ def main() -> None:
     if args.selection:
         sweeps[SELECTION] = args.selection
     for preset, out in sweeps.items():
-        copy_sweep(out, "selection" if preset == SELECTION else preset)
+        copy_sweep(out, "selection" if preset == SELECTION else preset, summaries=preset != SELECTION)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
     references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
