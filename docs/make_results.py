@@ -36,6 +36,7 @@ from learner.experiment import without_selection  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"
 SELECTION = "improved + policy selection"  # the sweep of --selection, in tables
+COLOURS = {"improved": "C0", "paper": "C1", SELECTION: "C2"}  # the same in every panel
 TASKS = ("line", "sinusoid")
 
 # the bar for the improved preset: converged runs (of 10), median episodes, RMS / LOS+PID's
@@ -226,7 +227,7 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
                           for k in episodes]
                 quartiles = [statistics.quantiles(v, n=4) if len(v) > 1 else [v[0]] * 3 for v in values]
                 line, = ax.plot(episodes, [statistics.median(v) for v in values], marker="o",
-                                label=f"{preset} ({len(curves)} seeds)")
+                                color=COLOURS[preset], label=f"{preset} ({len(curves)} seeds)")
                 ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
                                 color=line.get_color(), alpha=0.2)
             base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
@@ -286,9 +287,8 @@ def main() -> None:
     parser.add_argument("--selection", type=Path, help="a sweep of the improved preset with "
                         "agent.policy_selection_starts=4 (any of its cells)")
     args = parser.parse_args()
-    sweeps = {"improved": args.improved, "paper": args.paper}
-    if args.selection:
-        sweeps[SELECTION] = args.selection
+    sweeps = {"improved": args.improved, **({SELECTION: args.selection} if args.selection else {}),
+              "paper": args.paper}
     for preset, out in sweeps.items():
         copy_sweep(out, "selection" if preset == SELECTION else preset, summaries=preset != SELECTION)
     presets = preset_tables(sweeps)
