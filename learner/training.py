@@ -278,13 +278,7 @@ class Learner:
     def _evaluation(self, params: Any) -> dict[str, Any]:
         """The greedy episodes of `params` from the fixed evaluation starts, summed up."""
         poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
-        results = [greedy_episode(self.bridge, self.agent, pose, EVAL_NOISE_SEED + i, self.config.episode, params)
-                   for i, pose in enumerate(poses, start=1)]
-        return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
-                # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
-                "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
-                "terminations": " ".join(r["termination"] for r in results),
-                "steps": sum(r["steps"] for r in results)}
+        return self._fly_greedy(poses, EVAL_NOISE_SEED, params)
 
     def _select_policy(self) -> dict[str, Any]:
         """Fly the newest network greedily from the selection starts and keep it as the policy
@@ -293,16 +287,24 @@ class Learner:
         if not count:
             return {"selection_mean_abs_d_m": "", "selection_terminations": "", "selection_steps": ""}
         poses = selection_start_poses(self.bridge.path, self.config.episode, count)
-        results = [greedy_episode(self.bridge, self.agent, pose, SELECTION_NOISE_SEED + i, self.config.episode)
-                   for i, pose in enumerate(poses, start=1)]
-        mean_abs_d = round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4)
-        terminations = " ".join(r["termination"] for r in results)
-        if not lost_start(terminations, mean_abs_d):
+        flown = self._fly_greedy(poses, SELECTION_NOISE_SEED, self.agent.params)
+        if not lost_start(flown["terminations"], flown["mean_abs_d_m"]):
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
         log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
-                 mean_abs_d, terminations, self.policy_episode)
-        return {"selection_mean_abs_d_m": mean_abs_d, "selection_terminations": terminations,
-                "selection_steps": sum(r["steps"] for r in results)}
+                 flown["mean_abs_d_m"], flown["terminations"], self.policy_episode)
+        return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],
+                "selection_steps": flown["steps"]}
+
+    def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any) -> dict[str, Any]:
+        """Greedy episodes of `params` from `poses` (the i-th, from 1, with noise seed
+        noise_seed + i), summed up: mean of the mean |d|s, RMS, terminations, steps."""
+        results = [greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params)
+                   for i, pose in enumerate(poses, start=1)]
+        return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
+                # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
+                "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
+                "terminations": " ".join(r["termination"] for r in results),
+                "steps": sum(r["steps"] for r in results)}
 
     def _policy_change(self) -> float | str:
         """policy_change of EVALS, and remember the network for the next evaluation."""
