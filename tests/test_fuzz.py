@@ -264,7 +264,7 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
                                 "--lockstep", "--out", f"udpout:127.0.0.1:{learner_port}", "--tlog", ""],
                                cwd=tmp_path, stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     stop = threading.Event()
-    sent, bad, episodes_at_blast_end = [0], [0], [None]
+    sent, bad, episodes_at_blast_end, kernel_drops = [0], [0], [None], [0]
 
     def rows(path: Path) -> int:
         return max(len(path.read_text().splitlines()) - 1, 0) if path.exists() else 0
@@ -277,8 +277,10 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
                 bad[0] += reference_parse(ref, datagram)[1]
                 s.sendto(datagram, ("127.0.0.1", learner_port))
                 sent[0] += 1
-                time.sleep(0.0005)  # a few per step: well within the socket buffer, no kernel drops
+                time.sleep(0.0005)  # a few per step: within the socket buffer while the learner keeps up
         episodes_at_blast_end[0] = rows(tmp_path / "run" / "metrics.csv")
+        time.sleep(0.5)
+        kernel_drops[0] = udp_socket_drops(learner_port)
 
     thread = threading.Thread(target=blast, daemon=True)
     try:
@@ -304,7 +306,20 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
     # a whole episode ran after the last datagram: it polled its socket empty many times since
     assert sent[0] == 1000 and bad[0] > 1000 and episodes_at_blast_end[0] < 9
     link = json.loads(err.split("link summary: ", 1)[1].splitlines()[0])
-    assert link["bad_data"] == bad[0]
+    # every bad frame that reached the socket is counted; on a loaded machine the kernel may drop
+    # datagrams while the learner is descheduled (its socket's drop counter says how many)
+    assert bad[0] - kernel_drops[0] <= link["bad_data"] <= bad[0], (link["bad_data"], bad[0], kernel_drops[0])
+    assert kernel_drops[0] < 100
+
+
+def udp_socket_drops(port: int) -> int:
+    """The kernel's count of datagrams dropped at the IPv4 UDP socket bound to `port` (the last
+    column of /proc/net/udp: a full receive buffer)."""
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if int(fields[1].split(":")[1], 16) == port:
+            return int(fields[-1])
+    return 0
 
 
 # --------------------------------------------------------------------------- read_messages properties
