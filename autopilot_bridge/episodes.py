@@ -23,18 +23,22 @@ class StartPose:
     """Signed lateral offset from the path start (+ = starboard)."""
 
 
+def pose_beside_start(path: Path, cfg: EpisodeConfig, offset: float) -> StartPose:
+    """The pose `offset` m to starboard (+) or port (-) of the path start, heading along the
+    path plus the configured heading error, at the configured start speed."""
+    start = path.paper_point(*path.start)
+    course = start.tangent_course
+    return StartPose(start.north - offset * math.sin(course), start.east + offset * math.cos(course),
+                     wrap_angle(course + math.radians(cfg.start_heading_error_deg)), cfg.start_speed, offset)
+
+
 def start_pose(path: Path, cfg: EpisodeConfig, rng: np.random.Generator) -> StartPose:
     """A pose beside the path start: lateral offset in [min, max] (random side), heading error."""
     offset = float(rng.uniform(cfg.start_offset_min_m, cfg.start_offset_max_m))
     side = rng.random()  # always drawn, so the sequence does not depend on random_side
     if cfg.random_side and side < 0.5:
         offset = -offset
-    start = path.paper_point(*path.start)
-    course = start.tangent_course
-    north = start.north - offset * math.sin(course)
-    east = start.east + offset * math.cos(course)
-    heading = wrap_angle(course + math.radians(cfg.start_heading_error_deg))
-    return StartPose(north, east, heading, cfg.start_speed, offset)
+    return pose_beside_start(path, cfg, offset)
 
 
 EVAL_NOISE_SEED = 900_000
@@ -45,15 +49,10 @@ greedy evaluations and `follow --eval-starts` fly exactly the same episodes."""
 def fixed_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[StartPose]:
     """Evaluation starts: the same every time, alternating sides, offsets spread over [min, max]."""
     poses = []
-    start = path.paper_point(*path.start)
-    course = start.tangent_course
     for i in range(count):
         fraction = 0.5 if count <= 2 else (i // 2) / max(1, (count - 1) // 2)
         offset = cfg.start_offset_min_m + fraction * (cfg.start_offset_max_m - cfg.start_offset_min_m)
-        offset = offset if i % 2 == 0 else -offset
-        poses.append(StartPose(start.north - offset * math.sin(course), start.east + offset * math.cos(course),
-                               wrap_angle(course + math.radians(cfg.start_heading_error_deg)),
-                               cfg.start_speed, offset))
+        poses.append(pose_beside_start(path, cfg, offset if i % 2 == 0 else -offset))
     return poses
 
 
@@ -65,18 +64,8 @@ def selection_start_poses(path: Path, cfg: EpisodeConfig, count: int) -> list[St
     """Policy-selection starts (agent.policy_selection_starts): the two ends of the training
     offset range, on both sides (+max, -min, -max, +min, then again), never the mid-range offset
     the evaluation starts use, so the policy reported is not chosen on the starts it is judged on."""
-    start = path.paper_point(*path.start)
-    course = start.tangent_course
-    ends = [(1, cfg.start_offset_max_m), (-1, cfg.start_offset_min_m),
-            (-1, cfg.start_offset_max_m), (1, cfg.start_offset_min_m)]
-    poses = []
-    for i in range(count):
-        side, distance = ends[i % len(ends)]
-        offset = side * distance
-        poses.append(StartPose(start.north - offset * math.sin(course), start.east + offset * math.cos(course),
-                               wrap_angle(course + math.radians(cfg.start_heading_error_deg)),
-                               cfg.start_speed, offset))
-    return poses
+    ends = [cfg.start_offset_max_m, -cfg.start_offset_min_m, -cfg.start_offset_max_m, cfg.start_offset_min_m]
+    return [pose_beside_start(path, cfg, ends[i % len(ends)]) for i in range(count)]
 
 
 LOST_MEAN_ABS_D_M = 5.0

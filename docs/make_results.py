@@ -173,9 +173,9 @@ def selection_table(tuning: Path, references: dict[str, float]) -> str:
              "evaluations | evaluations after episode 10 with a lost start |", "|---|---|---|---|---|---|---|---|---|"]
     for task in TASKS:
         runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__")]
+        if not runs:
+            continue
         for selection, what in ((False, "newest network (no selection)"), (True, "policy selection, 4 starts")):
-            if not runs:
-                continue
             g = group(runs, selection=selection)
             lines.append(f"| {task} | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | {converge_text(g)} | "
                          f"{g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | {g['lost_last3']} | "

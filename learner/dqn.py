@@ -233,13 +233,14 @@ class DQNAgent:
         states = np.asarray(states, dtype=np.float32)
         return states if self.input_scale is None else states * self.input_scale
 
-    def q_values(self, state: Any) -> np.ndarray:
-        """Q-values of one state (n_actions,) or a batch (n, n_actions), current weights."""
-        return forward(self.params, self.network_input(state))
+    def q_values(self, state: Any, params: Params | None = None) -> np.ndarray:
+        """Q-values of one state (n_actions,) or a batch (n, n_actions): of the current weights,
+        or of `params` (another network of this agent's shape, e.g. a kept policy)."""
+        return forward(self.params if params is None else params, self.network_input(state))
 
-    def greedy_action(self, state: Any) -> int:
-        """The action with the largest Q-value (evaluation)."""
-        return int(self.q_values(state).argmax())
+    def greedy_action(self, state: Any, params: Params | None = None) -> int:
+        """The action with the largest Q-value (evaluation), of the current weights or `params`."""
+        return int(self.q_values(state, params).argmax())
 
     def act(self, state: Any, epsilon: float) -> int:
         """Epsilon-greedy: a uniformly random action with probability epsilon, else greedy."""

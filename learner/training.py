@@ -39,7 +39,7 @@ from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
-from learner.dqn import DQNAgent, copy_params, forward, paired
+from learner.dqn import DQNAgent, copy_params, paired
 from learner.station_link import StationLink
 
 log = logging.getLogger("learner")
@@ -202,7 +202,7 @@ class Learner:
             "interrupted": self.stop_requested, "lockstep": self.bridge.lockstep,
             "real_vehicle": self.bridge.real_vehicle,
             "final_mean_abs_d_m": rows[-1]["mean_abs_d_m"] if rows else None,
-            "policy_episode": self.episode if self.policy_episode is None else self.policy_episode,
+            "policy_episode": self.judged_episode,
             "best_mean_abs_d_m": min((r["mean_abs_d_m"] for r in rows), default=None),
             "steps": self.agent.steps, "updates": self.agent.updates,
             "human_refused": self.station.refused if self.station else 0,
@@ -251,7 +251,7 @@ class Learner:
         """Policy selection (if on), then the policy's greedy evaluation from the fixed starts (and
         the newest network's, when the policy is an older one); a row of eval.csv."""
         selection = self._select_policy()
-        newest_is_policy = self.policy_episode in (None, self.episode)
+        newest_is_policy = self.judged_episode == self.episode
         judged = self._evaluation(self.agent.params if newest_is_policy else self.policy_params)
         newest = {} if newest_is_policy else self._evaluation(self.agent.params)
         if newest:
@@ -260,8 +260,7 @@ class Learner:
                "eval_mean_abs_d_m": judged["mean_abs_d_m"], "eval_rms_cross_track_m": judged["rms_cross_track_m"],
                "eval_terminations": judged["terminations"], "eval_steps": judged["steps"],
                "policy_change": self._policy_change(),
-               "policy_episode": self.episode if self.policy_episode is None else self.policy_episode,
-               **selection,
+               "policy_episode": self.judged_episode, **selection,
                "newest_mean_abs_d_m": newest.get("mean_abs_d_m", ""),
                "newest_rms_cross_track_m": newest.get("rms_cross_track_m", ""),
                "newest_terminations": newest.get("terminations", "")}
@@ -274,6 +273,11 @@ class Learner:
             writer.writerow(row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
+
+    @property
+    def judged_episode(self) -> int:
+        """The episode whose network is the policy now: the kept one's, else the newest's."""
+        return self.episode if self.policy_episode is None else self.policy_episode
 
     def _evaluation(self, params: Any) -> dict[str, Any]:
         """The greedy episodes of `params` from the fixed evaluation starts, summed up."""
@@ -313,7 +317,7 @@ class Learner:
         probe = agent.replay.recent_states(10_000)[::5]
         if previous is None or not len(probe):
             return ""
-        before = forward(previous, agent.network_input(probe)).argmax(axis=1)
+        before = agent.q_values(probe, previous).argmax(axis=1)
         return round(float(np.mean(before != agent.q_values(probe).argmax(axis=1))), 4)
 
     def run_episode(self, episode: int) -> dict[str, Any] | None:
@@ -518,8 +522,7 @@ def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, 
                    params: Any = None) -> dict[str, Any]:
     """One episode with the greedy policy of `params` (default: the agent's online network) and
     no learning; the evaluation metrics."""
-    params = agent.params if params is None else params
-    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(int(forward(params, agent.network_input(obs.state)).argmax())),
+    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(agent.greedy_action(obs.state, params)),
                        pose, episode_cfg, noise_seed)
 
 
