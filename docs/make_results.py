@@ -157,7 +157,8 @@ EVAL_COLUMNS = ("episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_
 def same_training(selection: Path, improved: Path) -> tuple[int, int]:
     """(runs of the selection sweep that the improved sweep also has, those whose evaluations
     without selection are the improved sweep's, value for value): policy selection does not
-    change training, so they must all be."""
+    change DQNE's training, so for DQNE they must all be (with the simulated trainer they can
+    differ)."""
     def judged(run: Path, selection: bool) -> list[tuple[str, ...]]:
         return [tuple(r[c] for c in EVAL_COLUMNS) for r in evaluations(run, selection=selection)]
     pairs = [(run, improved / "runs" / run.name) for run in runs_of(selection)
