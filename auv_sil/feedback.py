@@ -20,8 +20,10 @@ Learner -> station
 * NAMED_VALUE_FLOAT status, time_boot_ms = vehicle time of the step: see `STATUS_FIELDS`.
   While paused in real time the learner keeps publishing the vehicle's status (the safe
   controller's steps; STEP and TID stay those of the last learning step).
-* NAMED_VALUE_INT ``LRN_STATE``: value = `LEARNING`, `PAUSED` or `STOPPED`; sent at once on every
-  change and again with every heartbeat (1 Hz), so a station shows "paused" only once it is true.
+* NAMED_VALUE_INT ``LRN_STATE``: value = `LEARNING`, `PAUSED`, `STOPPED` or `EVALUATING` (greedy
+  evaluation or policy-selection episodes: no status is published, nothing is learned, presses
+  are refused); sent at once on every change and again with every heartbeat (1 Hz), so a station
+  shows "paused" only once it is true.
 """
 
 from __future__ import annotations
@@ -34,8 +36,8 @@ ACK = "HRWD_ACK"
 STOP = "LRN_STOP"
 STATE = "LRN_STATE"
 
-LEARNING, PAUSED, STOPPED = 0, 1, 2
-STATE_NAMES = {LEARNING: "learning", PAUSED: "paused", STOPPED: "stopped"}
+LEARNING, PAUSED, STOPPED, EVALUATING = 0, 1, 2, 3
+STATE_NAMES = {LEARNING: "learning", PAUSED: "paused", STOPPED: "stopped", EVALUATING: "evaluating"}
 
 ALLOWED_REWARDS = (0.8, 0.5, -0.5, -0.8)
 
@@ -45,7 +47,7 @@ REFUSAL_CODES = {
     REFUSED_TOO_OLD: "stamped time is older than the credit window",
     REFUSED_FUTURE: "stamped time is ahead of the vehicle",
     REFUSED_SENDER: "sender is not the configured station",
-    REFUSED_NO_STEP: "no learning step at that time (reset or paused)",
+    REFUSED_NO_STEP: "no learning step at that time (reset, paused or evaluating)",
 }
 
 # status name (<= 10 chars) -> what it carries

@@ -74,6 +74,8 @@ def learner_line(station: Station, now: float) -> str:
         state = "PAUSE REQUESTED: waiting for the learner to confirm"
     elif station.learner_state == feedback.LEARNING:
         state = "LEARNING"
+    elif station.learner_state == feedback.EVALUATING:
+        state = "EVALUATING: greedy episodes, nothing is learned (presses are refused)"
     else:
         state = "learner state not heard yet"
     link_state, silent = station.link_state(now), station.silent_for(now)

@@ -199,14 +199,14 @@ class StationLink:
                 return False
             now = time.monotonic()
             if not self.station_alive(now):
+                self.poll(0.0)  # what arrived while the learner itself was busy is not silence
+                if self.station_alive():
+                    continue
                 if not self._gone and self.last_heard is not None:
                     self._gone = True
                     self.station_losses += 1
                     log.warning("ground station silent for %.1f s: training on without its verdicts",
                                 now - self.last_heard)
-                self.poll(0.0)  # it may be back right now
-                if stamp in self.verdict_times_ms:
-                    break
                 return False
             remaining = deadline - now
             if remaining <= 0:

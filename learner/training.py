@@ -22,7 +22,7 @@ import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -251,10 +251,16 @@ class Learner:
     def evaluate_now(self) -> dict[str, Any]:
         """Policy selection (if on), then the policy's greedy evaluation from the fixed starts (and
         the newest network's, when the policy is an older one); a row of eval.csv."""
-        selection = self._select_policy()
-        newest_is_policy = self.judged_episode == self.episode
-        judged = self._evaluation(self.agent.params if newest_is_policy else self.policy_params)
-        newest = {} if newest_is_policy else self._evaluation(self.agent.params)
+        if self.station is not None:
+            self.station.set_state(feedback.EVALUATING)
+        try:
+            selection = self._select_policy()
+            newest_is_policy = self.judged_episode == self.episode
+            judged = self._evaluation(self.agent.params if newest_is_policy else self.policy_params)
+            newest = {} if newest_is_policy else self._evaluation(self.agent.params)
+        finally:
+            if self.station is not None:
+                self.station.set_state(feedback.LEARNING)
         if newest:
             selection["selection_steps"] += newest["steps"]
         row = {"episode": self.episode,
@@ -303,13 +309,27 @@ class Learner:
     def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any) -> dict[str, Any]:
         """Greedy episodes of `params` from `poses` (the i-th, from 1, with noise seed
         noise_seed + i), summed up: mean of the mean |d|s, RMS, terminations, steps."""
-        results = [greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params)
+        results = [greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params,
+                                  self._station_while_evaluating)
                    for i, pose in enumerate(poses, start=1)]
         return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
                 # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
                 "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
                 "terminations": " ".join(r["termination"] for r in results),
                 "steps": sum(r["steps"] for r in results)}
+
+    def _station_while_evaluating(self) -> None:
+        """Between greedy steps: keep the station link alive both ways (heartbeats; an evaluation
+        lasts longer than the link timeout) and refuse presses at once: nothing is learned."""
+        station = self.station
+        if station is None:
+            return
+        station.poll(0.0)
+        for reward in station.pending:
+            station.resolve(reward, feedback.REFUSED_NO_STEP, [])
+        station.pending = []
+        if station.stop_requested:
+            self.stop_requested = True
 
     def _policy_change(self) -> float | str:
         """policy_change of EVALS, and remember the network for the next evaluation."""
@@ -520,11 +540,14 @@ def _write_track(path: Path, rows: list[list[float]]) -> None:
 
 
 def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any,
-                   params: Any = None) -> dict[str, Any]:
+                   params: Any = None, between_steps: Callable[[], None] | None = None) -> dict[str, Any]:
     """One episode with the greedy policy of `params` (default: the agent's online network) and
-    no learning; the evaluation metrics."""
-    return fly_episode(bridge, lambda obs: agent.rudder_angle_rad(agent.greedy_action(obs.state, params)),
-                       pose, episode_cfg, noise_seed)
+    no learning; the evaluation metrics. `between_steps()` runs before every step."""
+    def policy(obs: Any) -> float:
+        if between_steps is not None:
+            between_steps()
+        return agent.rudder_angle_rad(agent.greedy_action(obs.state, params))
+    return fly_episode(bridge, policy, pose, episode_cfg, noise_seed)
 
 
 def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
