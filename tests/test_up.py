@@ -66,3 +66,27 @@ def test_a_seeded_run_with_the_simulated_trainer_is_the_same_run_after_run(tmp_p
                     for line in (run_dir / "human_feedback.jsonl").read_text().splitlines()]
         runs.append((metrics, feedback))
     assert runs[0][1] and runs[0] == runs[1]  # however the three processes were scheduled
+
+
+def test_evaluations_longer_than_the_link_timeout_keep_the_trainer_in_step(tmp_path):
+    # greedy evaluations (and policy selection) publish no status for longer than the link timeout:
+    # the learner keeps the station link alive through them, so no verdict is missed, neither side
+    # sees the link drop, and the extra selection episodes leave the training exactly as it was
+    runs = {}
+    for selection in (0, 6):
+        run_dir = tmp_path / f"selection{selection}"
+        done = up(tmp_path, "--agent", "dqnhe", "--trainer", "simulated", "--episodes", "2",
+                  "--run-dir", str(run_dir), "--set", "trainer.link_timeout_s=2.0", "--set", "episode.eval_every=1",
+                  "--set", "episode.eval_starts=6", "--set", f"agent.policy_selection_starts={selection}")
+        assert done.returncode == 0, done.stderr[-3000:]
+        summary = json.loads(done.stdout.strip().splitlines()[-1])
+        assert summary["learner"]["verdicts_missed"] == 0
+        assert summary["learner"]["station_losses"] == 0 and summary["station"]["link_downs"] == 0
+        with open(run_dir / "metrics.csv") as f:
+            metrics = [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in csv.DictReader(f)]
+        with open(run_dir / "eval.csv") as f:
+            evals = list(csv.DictReader(f))
+        runs[selection] = (metrics, summary["station"]["credited"], evals)
+    (plain_metrics, plain_credited, plain_evals), (metrics, credited, evals) = runs[0], runs[6]
+    assert len(evals) == 2 and all(int(e["selection_steps"]) > 0 for e in evals)
+    assert metrics == plain_metrics and credited == plain_credited > 0
