@@ -1,18 +1,21 @@
 """Regenerate docs/results/ from finished `auv-sil experiment` sweeps: the two agent presets on
 both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
 
-    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR [--selection SWEEP]
+    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR [--compare SWEEP]
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
 starts); DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
-agent.policy_selection_starts=4); --selection is a sweep of the improved preset with policy
-selection (any of its cells: they are added to the tables as rows of their own). Writes, under
+agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
+also give the preset without selection (`without_selection`: the newest network's evaluations,
+which every run records; selection leaves training unchanged), reported as rows of their own.
+--compare is an earlier improved sweep run without selection: how many of its runs the
+selection runs judged without selection repeat value for value is printed. Writes, under
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
-presets.md (the headline table against the issue's targets and the two presets side by side),
+presets.md (the headline table against the issue's targets and the presets side by side),
 tuning.md (the ablation), selection.md (policy selection on the tuning seeds, the same runs with
-and without it), greedy_evaluations.png (median greedy evaluation per episode, both
-presets), and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->,
+and without it), greedy_evaluations.png (median greedy evaluation per episode, each preset),
+and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->,
 <!-- selection --> markers of docs/results/README.md and README.md. Everything here is read from the runs' own
 files; nothing is typed in.
 """
@@ -35,8 +38,8 @@ from learner.experiment import run_figures as experiment_run_figures  # noqa: E4
 from learner.experiment import without_selection  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"
-SELECTION = "improved + policy selection"  # the sweep of --selection, in tables
-COLOURS = {"improved": "C0", "paper": "C1", SELECTION: "C2"}  # the same in every panel
+NO_SELECTION = "improved without selection"  # the improved runs judged by their newest networks
+COLOURS = {"improved": "C0", "paper": "C1", NO_SELECTION: "C2"}  # the same in every panel
 TASKS = ("line", "sinusoid")
 
 # the issue's bar for the improved preset: converged runs (of 10), median episodes, RMS / LOS+PID's
@@ -106,21 +109,21 @@ def converge_text(g: dict[str, object]) -> str:
     return f"{g['median']:g} [{low}-{high}]"
 
 
-def preset_tables(sweeps: dict[str, Path]) -> str:
+def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
+    """sweeps: preset -> (experiment --out, judged with policy selection)."""
     lines = ["## The improved preset against the bar (seeds 0-9)", "",
              "| task | agent | converged (bar) | median episodes to converge (bar) | final greedy RMS / LOS+PID's, "
              "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
              "|---|---|---|---|---|---|---|"]
-    improved = sweeps["improved"]
-    variants = [("", improved)] + [(", policy selection", sweeps[SELECTION])] * (SELECTION in sweeps)
+    improved = sweeps["improved"][0]
     for task in TASKS:
         reference = same_start_rms(improved, task)
         for agent in AGENTS:
-            for label, out in variants:
-                runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+            for label, selection in (("", True), (", without selection", False)):
+                runs = [r for r in runs_of(improved) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
-                g = group(runs)
+                g = group(runs, selection=selection)
                 n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
                 ratio = g["final_rms"] / reference
                 n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
@@ -136,16 +139,16 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
     for task in TASKS:
         reference = same_start_rms(improved, task)  # LOS+PID does not depend on the agent preset
         for agent in AGENTS:
-            for preset, out in sweeps.items():
+            for preset, (out, selection) in sweeps.items():
                 runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
-                g = group(runs)
+                g = group(runs, selection=selection)
                 lines.append(f"| {task} | {agent.upper()} | {preset} | {g['converged']}/{g['seeds']} | "
                              f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms']:.2f} | "
                              f"{g['final_rms'] / reference:.2f} | {g['lost_last3']} | "
                              f"{g['lost_after_10']} |")
-        base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
+        base = json.loads((improved / "baseline" / f"{task}_eval_starts.json").read_text())
         lines.append(f"| {task} | LOS+PID (evaluation starts) | | | | {base['mean_abs_d_m']:.2f} | "
                      f"{base['rms_cross_track_m']:.2f} | 1.00 | | |")
     return "\n".join(lines) + "\n"
@@ -154,16 +157,20 @@ def preset_tables(sweeps: dict[str, Path]) -> str:
 EVAL_COLUMNS = ("episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations")
 
 
-def same_training(selection: Path, improved: Path) -> tuple[int, int]:
-    """(runs of the selection sweep that the improved sweep also has, those whose evaluations
-    without selection are the improved sweep's, value for value): policy selection does not
-    change DQNE's training, so for DQNE they must all be (with the simulated trainer they can
-    differ)."""
+def same_training(improved: Path, earlier: Path) -> dict[str, tuple[int, int]]:
+    """Per agent: (runs of the improved sweep that an earlier sweep without selection also has,
+    those whose evaluations without selection are the earlier run's, value for value). Policy
+    selection leaves training unchanged, so they must all be, where both ran the same code."""
     def judged(run: Path, selection: bool) -> list[tuple[str, ...]]:
         return [tuple(r[c] for c in EVAL_COLUMNS) for r in evaluations(run, selection=selection)]
-    pairs = [(run, improved / "runs" / run.name) for run in runs_of(selection)
-             if (improved / "runs" / run.name / "done.json").exists()]
-    return len(pairs), sum(judged(run, False) == judged(twin, True) for run, twin in pairs)
+    counts: dict[str, tuple[int, int]] = {}
+    for run in runs_of(improved):
+        twin = earlier / "runs" / run.name
+        if (twin / "done.json").exists():
+            agent = run.name.split("__")[1]
+            runs, same = counts.get(agent, (0, 0))
+            counts[agent] = (runs + 1, same + (judged(run, False) == judged(twin, True)))
+    return counts
 
 
 def selection_table(tuning: Path, references: dict[str, float]) -> str:
@@ -208,7 +215,7 @@ def tuning_table(tuning: Path, references: dict[str, float]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_greedy(sweeps: dict[str, Path]) -> Path:
+def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,8 +226,9 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
     for row, task in enumerate(TASKS):
         for col, agent in enumerate(AGENTS):
             ax = axes[row][col]
-            for preset, out in sweeps.items():
-                curves = [evaluations(r) for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+            for preset, (out, selection) in sweeps.items():
+                curves = [evaluations(r, selection=selection) for r in runs_of(out)
+                          if r.name.startswith(f"{task}__{agent}__")]
                 if not curves:
                     continue
                 episodes = sorted({int(e["episode"]) for c in curves for e in c})
@@ -231,7 +239,7 @@ def plot_greedy(sweeps: dict[str, Path]) -> Path:
                                 color=COLOURS[preset], label=f"{preset} ({len(curves)} seeds)")
                 ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
                                 color=line.get_color(), alpha=0.2)
-            base = json.loads((sweeps["improved"] / "baseline" / f"{task}_eval_starts.json").read_text())
+            base = json.loads((sweeps["improved"][0] / "baseline" / f"{task}_eval_starts.json").read_text())
             ax.axhline(base["mean_abs_d_m"], color="k", ls="--", lw=1, label="LOS+PID")
             ax.set_yscale("log")
             ax.set_yticks([1, 2, 5, 10, 20], ["1", "2", "5", "10", "20"])
@@ -285,13 +293,11 @@ def main() -> None:
     parser.add_argument("--improved", type=Path, required=True)
     parser.add_argument("--paper", type=Path, required=True)
     parser.add_argument("--tuning", type=Path, required=True)
-    parser.add_argument("--selection", type=Path, help="a sweep of the improved preset with "
-                        "agent.policy_selection_starts=4 (any of its cells)")
+    parser.add_argument("--compare", type=Path, help="an earlier improved sweep without policy selection")
     args = parser.parse_args()
-    sweeps = {"improved": args.improved, **({SELECTION: args.selection} if args.selection else {}),
-              "paper": args.paper}
-    for preset, out in sweeps.items():
-        copy_sweep(out, "selection" if preset == SELECTION else preset, summaries=preset != SELECTION)
+    sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
+    for preset in ("improved", "paper"):
+        copy_sweep(sweeps[preset][0], preset)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
     references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
@@ -304,9 +310,9 @@ def main() -> None:
     selection = selection_table(args.tuning, references)
     (RESULTS / "selection.md").write_text(selection)
     fill(RESULTS / "README.md", "selection", selection)
-    if args.selection:
-        runs, same = same_training(args.selection, args.improved)
-        print(f"policy selection sweep: {same} of {runs} runs judged without selection exactly as the improved sweep")
+    if args.compare:
+        for agent, (runs, same) in same_training(args.improved, args.compare).items():
+            print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())

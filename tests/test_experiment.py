@@ -29,7 +29,7 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
     assert "/24 episodes (" in done.stderr and "episodes/min, eta" in done.stderr  # 6 jobs x 4
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["jobs"] == 6
-    training_steps = 0
+    training_steps = selection_steps = 0
     for task in ("line", "sinusoid"):
         for figure in ("trajectories", "tracking_error", "cumulative_reward"):
             png = out / f"{figure}_{task}.png"
@@ -47,10 +47,11 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
             assert all(int(r["eval_steps"]) >= len(r["eval_terminations"].split()) for r in evals)
             # how much the greedy policy moved since the previous evaluation: none at the first
             assert evals[0]["policy_change"] == "" and 0 <= float(evals[1]["policy_change"]) <= 1
+            selection_steps += sum(int(r["selection_steps"]) for r in evals)
             assert (run / "trajectories" / "episode_0001.csv").exists()
     # the sweep's cost: every step of every run, and the CPU of the runs' processes
     assert summary["steps"]["training"] == training_steps and summary["steps"]["evaluation"] > 0
-    assert summary["steps"]["selection"] == 0  # no policy selection unless asked for
+    assert summary["steps"]["selection"] == selection_steps > 0  # the improved preset selects its policy
     assert summary["cpu_s"] > 0
     rows = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in rows} == {"dqne", "dqnh", "dqnhe", "los-pid (baseline)", "los-pid (evaluation starts)"}

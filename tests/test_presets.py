@@ -1,5 +1,6 @@
 """Agent presets: `paper` is the paper's DQN over the paper's state, `improved` (the default) adds
-the extended state, state normalisation and Polyak target updates; an explicit key always wins."""
+the extended state, state normalisation, Polyak target updates and policy selection; an explicit
+key always wins."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ def test_improved_is_the_default_and_sees_yaw_rate_and_rudder_scaled():
     cfg = agent.cfg
     assert (cfg.loss, cfg.double_dqn, cfg.target_tau, cfg.target_update_steps, cfg.normalise_state) == \
         ("huber", True, 0.01, 1, True)
+    assert cfg.policy_selection_starts == 4  # the kept policy is the last network that lost no start
     # 10 m off, 1 rad, 0.1 rad/s, 0.35 rad all reach the network as 1
     np.testing.assert_allclose(agent.network_input([10.0, 1.0, 0.1, 0.35]), [1, 1, 1, 1], rtol=1e-6)
 
@@ -31,6 +33,7 @@ def test_paper_preset_is_the_papers_dqn_over_the_papers_state():
     cfg = agent.cfg
     assert (cfg.loss, cfg.double_dqn, cfg.max_grad_norm, cfg.target_tau, cfg.target_update_steps) == \
         ("mse", False, 0.0, 1.0, 200)
+    assert cfg.policy_selection_starts == 0  # the policy is the newest network
     assert agent.input_scale is None
     np.testing.assert_array_equal(agent.network_input([10.0, 1.0]), [10.0, 1.0])  # raw SI
 

@@ -12,6 +12,7 @@ by the config loader, `auv_sil.config.load_config`).
     target_tau            1 (copy)     0.01 (Polyak)
     target_update_steps   200          1
     normalise_state       false        true   (state / features.STATE_SCALE)
+    policy_selection_starts 0          4      (keep the last network that loses no start)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
@@ -28,9 +29,9 @@ from auv_sil.config import require
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
-              "target_update_steps": 200, "normalise_state": False},
+              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
-                 "target_update_steps": 1, "normalise_state": True},
+                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -85,12 +86,14 @@ class AgentConfig:
     """Divide the state by typical magnitudes (`autopilot_bridge.features.STATE_SCALE`: d 10 m,
     angles 1 rad, yaw rate 0.1 rad/s, rudder 0.35 rad) before the network: raw SI, a yaw rate of
     0.09 rad/s sits next to a d of 15 m and barely moves the first layer. None: from the preset."""
-    policy_selection_starts: int = 0
+    policy_selection_starts: int | None = None
     """learn: before each greedy evaluation, fly the newest network from this many other fixed
     starts (`episodes.selection_start_poses`: the ends of the training offset range, never the
     evaluation starts); a network that loses none of them becomes the kept policy, which the
     evaluation reports, `learn --eval` flies and the checkpoint's `policy` holds. Training goes on
-    with the newest network either way. 0: the policy is always the newest network (the paper)."""
+    with the newest network either way, exactly as without selection. 0: the policy is always the
+    newest network (the paper). None: from the preset (improved 4). Only with evaluations
+    (episode.eval_every > 0): a run without them has no policy but the newest network."""
     epsilon_start: float = 1.0
     """Exploration rate in episode 0."""
     epsilon_end: float = 0.05
@@ -135,7 +138,8 @@ class AgentConfig:
                 f"must be in (0, 1], got {self.target_tau}")
         for key in ("epsilon_start", "epsilon_end"):
             require(0 <= getattr(self, key) <= 1, key, f"must be in [0, 1], got {getattr(self, key)}")
-        require(0 <= self.policy_selection_starts <= 16, "policy_selection_starts", "must be in [0, 16]")
+        require(self.policy_selection_starts is None or 0 <= self.policy_selection_starts <= 16,
+                "policy_selection_starts", "must be in [0, 16]")
         require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")
         require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
