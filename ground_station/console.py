@@ -153,6 +153,9 @@ class Console:
             if self.station.paused_confirmed:
                 self.message = "paused: nothing is learned, so presses are not sent (p resumes)"
                 return
+            if self.station.learner_state == feedback.EVALUATING:
+                self.message = "evaluating: greedy episodes, nothing is learned, so presses are not sent"
+                return
             press = self.station.press(REWARD_KEYS[key])
             if press.stamp_ms is None:
                 self.message = f"{press.value:+.1f}: {press.describe()}"

@@ -262,8 +262,11 @@ class Station:
             self.count.reconnects += 1
             log.info("learner link back up")
         if self._was_up and not up:
-            self.count.link_downs += 1
-            log.warning("learner link down (silent %.1f s)", now - (self.last_heard or now))
+            if self.learner_stopped:  # it said it ended training: its silence is not a lost link
+                log.info("the learner stopped and went quiet")
+            else:
+                self.count.link_downs += 1
+                log.warning("learner link down (silent %.1f s)", now - (self.last_heard or now))
         self._was_up = up
 
     # --- what the trainer does ---

@@ -123,6 +123,29 @@ def test_lockstep_presses_credited_pause_takes_no_step_and_ctrl_c_stops_everythi
         term.close()
 
 
+def test_the_console_says_when_the_learner_evaluates_and_sends_no_press_then(tmp_path):
+    # greedy evaluations after every episode of a short path: long enough to see and to press in
+    term = Terminal([sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIGS / "line.yaml"),
+                     "--agent", "dqnh", "--trainer", "human", "--lockstep", "--episodes", "3",
+                     "--set", "path.length_m=30", "--set", "episode.eval_every=1", "--set", "episode.eval_starts=8",
+                     "--gcs-port", str(free_udp_port()), "--run-dir", str(tmp_path / "run")], tmp_path)
+    try:
+        term.wait(r"EVALUATING: greedy episodes, nothing is learned", timeout=180)
+        term.keys("g")
+        term.wait(r"evaluating: greedy episodes, nothing is learned, so presses are not sent")
+        screens, deadline = [], time.monotonic() + 60
+        while "EVALUATING" in term.text() and time.monotonic() < deadline:  # (6 s here: > the 3 s link timeout)
+            screens.append(term.text())
+            time.sleep(0.2)
+        term.wait(r"\nLEARNING\s+link UP")  # training goes on ...
+        assert not [s for s in screens if "link DOWN" in s]  # ... and the link stayed up through the evaluation
+        term.keys("Q")
+        assert term.finish() == 0
+        assert up_summary(term)["learner"]["station_losses"] == 0
+    finally:
+        term.close()
+
+
 def test_real_time_pause_holds_the_path_and_q_stops_the_stack(tmp_path):
     term = up_in_terminal(tmp_path, "--speed", "4")
     try:
