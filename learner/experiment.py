@@ -280,9 +280,8 @@ def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list
 
 def without_selection(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     """eval.csv rows as the run would have written them without policy selection: the newest
-    network's evaluation wherever the policy was an older one. Exact for DQNE, whose training does
-    not depend on selection; with the simulated trainer (DQNH/DQNHE), which also sees the extra
-    greedy episodes, the training after them can differ."""
+    network's evaluation wherever the policy was an older one. Exact: selection does not change
+    the training (tests/test_up.py checks it with the simulated trainer)."""
     return [{**r, **{f"eval_{k}": r[f"newest_{k}"] for k in ("mean_abs_d_m", "rms_cross_track_m", "terminations")}}
             if r.get("newest_terminations") else r for r in rows]
 

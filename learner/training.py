@@ -55,9 +55,9 @@ EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_termina
 agent.policy_selection_starts the kept one, trained up to episode `policy_episode`. The selection_
 columns are the newest network's episodes from the selection starts (blank without selection);
 the newest_ columns its evaluation from the same starts as eval_, when the policy is an older
-network (else blank: eval_ is the newest's): what the run would report without selection, for
-DQNE exactly (with the simulated trainer, DQNH/DQNHE, which also sees the extra greedy
-episodes, the training after them can differ). selection_steps counts both.
+network (else blank: eval_ is the newest's): exactly what the run would report without
+selection, whose training it leaves unchanged (no status goes to the station in greedy
+episodes; the station link is kept alive through them). selection_steps counts both.
 policy_change: the fraction of recent states (every 5th of the last 10,000 stored: where the
 current policy goes) whose greedy action under the newest network differs from the previous
 evaluation's (blank at the first evaluation and after a resume): how much training moved the
