@@ -1,7 +1,7 @@
 """Regenerate docs/results/ from finished `auv-sil experiment` sweeps: the two agent presets on
 both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
 
-    python docs/make_results.py --improved SWEEP --paper SWEEP --tuning DIR [--compare SWEEP]
+    python docs/make_results.py --improved SWEEP --paper SWEEP [--tuning DIR] [--compare RESULTS]
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
@@ -9,8 +9,10 @@ starts); DIR holds one experiment --out per ablation variant (names in VARIANTS,
 agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
 also give the preset without selection (`without_selection`: the newest network's evaluations,
 which every run records; selection leaves training unchanged), reported as rows of their own.
---compare is an earlier improved sweep run without selection: how many of its runs the
-selection runs judged without selection repeat value for value is printed. Writes, under
+--compare is the docs/results/improved/ folder of an earlier improved sweep run without selection
+(e.g. from `git worktree add` of an earlier commit): how many of its runs the selection runs,
+judged without selection, repeat value for value is printed, per agent. Without --tuning the
+tuning and selection tables (DQNE on the tuning seeds) are left as they are. Writes, under
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
 presets.md (the headline table against the issue's targets and the presets side by side),
 tuning.md (the ablation), selection.md (policy selection on the tuning seeds, the same runs with
@@ -158,18 +160,20 @@ EVAL_COLUMNS = ("episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_
 
 
 def same_training(improved: Path, earlier: Path) -> dict[str, tuple[int, int]]:
-    """Per agent: (runs of the improved sweep that an earlier sweep without selection also has,
-    those whose evaluations without selection are the earlier run's, value for value). Policy
-    selection leaves training unchanged, so they must all be, where both ran the same code."""
-    def judged(run: Path, selection: bool) -> list[tuple[str, ...]]:
-        return [tuple(r[c] for c in EVAL_COLUMNS) for r in evaluations(run, selection=selection)]
+    """Per agent: (runs of the improved sweep whose eval.csv an earlier sweep without selection
+    left in `earlier` (a docs/results/<preset>/ folder), those whose evaluations without
+    selection are the earlier run's, value for value). Policy selection leaves training
+    unchanged, so they must all be, where both ran the same code."""
+    def judged(rows: list[dict[str, str]]) -> list[tuple[str, ...]]:
+        return [tuple(r[c] for c in EVAL_COLUMNS) for r in rows]
     counts: dict[str, tuple[int, int]] = {}
     for run in runs_of(improved):
-        twin = earlier / "runs" / run.name
-        if (twin / "done.json").exists():
-            agent = run.name.split("__")[1]
+        task, agent = run.name.split("__")[:2]
+        twin = earlier / task / "eval" / f"{run.name}.csv"
+        if twin.exists():
             runs, same = counts.get(agent, (0, 0))
-            counts[agent] = (runs + 1, same + (judged(run, False) == judged(twin, True)))
+            same_rows = judged(evaluations(run, selection=False)) == judged(read_csv(twin))
+            counts[agent] = (runs + 1, same + same_rows)
     return counts
 
 
@@ -292,31 +296,33 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--improved", type=Path, required=True)
     parser.add_argument("--paper", type=Path, required=True)
-    parser.add_argument("--tuning", type=Path, required=True)
-    parser.add_argument("--compare", type=Path, help="an earlier improved sweep without policy selection")
+    parser.add_argument("--tuning", type=Path, help="the tuning sweeps (unset: their tables stay as they are)")
+    parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     args = parser.parse_args()
     sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
     for preset in ("improved", "paper"):
         copy_sweep(sweeps[preset][0], preset)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
-    references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
-    tuning = tuning_table(args.tuning, references)
-    (RESULTS / "tuning.md").write_text(tuning)
     bar, side_by_side = presets.split("## ")[1:]  # the two sections, each "title\n\ntable"
     fill(RESULTS / "README.md", "bar", bar.split("\n", 1)[1])
     fill(RESULTS / "README.md", "side-by-side", side_by_side.split("\n", 1)[1])
-    fill(RESULTS / "README.md", "tuning", tuning)
-    selection = selection_table(args.tuning, references)
-    (RESULTS / "selection.md").write_text(selection)
-    fill(RESULTS / "README.md", "selection", selection)
+    if args.tuning:
+        references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
+        tuning = tuning_table(args.tuning, references)
+        (RESULTS / "tuning.md").write_text(tuning)
+        fill(RESULTS / "README.md", "tuning", tuning)
+        selection = selection_table(args.tuning, references)
+        (RESULTS / "selection.md").write_text(selection)
+        fill(RESULTS / "README.md", "selection", selection)
     if args.compare:
         for agent, (runs, same) in same_training(args.improved, args.compare).items():
             print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())
-    print((RESULTS / "tuning.md").read_text())
+    if args.tuning:
+        print((RESULTS / "tuning.md").read_text())
 
 
 if __name__ == "__main__":
