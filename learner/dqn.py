@@ -284,7 +284,7 @@ class DQNAgent:
         cfg = self.cfg
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
-        batch = self.replay.sample(cfg.batch_size, self.reward_source)
+        batch = self.replay.sample(cfg.batch_size, self.reward_source, cfg.human_reward_weight)
 
         states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array

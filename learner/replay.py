@@ -75,22 +75,23 @@ class ReplayBuffer:
         self.human_rewards[transition_id % self.capacity] += value
         return True
 
-    def rewards_of(self, slots: np.ndarray, reward_source: RewardSource) -> np.ndarray:
-        """The reward the agent learns from, for buffer slots, computed from the two columns."""
+    def rewards_of(self, slots: np.ndarray, reward_source: RewardSource, human_weight: float = 1.0) -> np.ndarray:
+        """The reward the agent learns from, for buffer slots, computed from the two columns
+        (both: env + human_weight * human)."""
         if reward_source == "env":
             return self.env_rewards[slots]
         if reward_source == "human":
             return self.human_rewards[slots]
         if reward_source == "both":
-            return self.env_rewards[slots] + self.human_rewards[slots]
+            return self.env_rewards[slots] + np.float32(human_weight) * self.human_rewards[slots]
         raise ValueError(f"reward_source must be 'env', 'human' or 'both', got {reward_source!r}")
 
-    def sample(self, batch_size: int, reward_source: RewardSource) -> ReplayBatch:
+    def sample(self, batch_size: int, reward_source: RewardSource, human_weight: float = 1.0) -> ReplayBatch:
         """A uniform minibatch (with replacement) of stored transitions."""
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         slots = self.rng.integers(0, len(self), size=batch_size)
-        rewards = self.rewards_of(slots, reward_source)
+        rewards = self.rewards_of(slots, reward_source, human_weight)
         # slot -> id: slots below the write position hold the newest lap of ids
         lap_start = self.next_id - self.next_id % self.capacity
         ids = np.where(slots < self.next_id % self.capacity, lap_start + slots, lap_start - self.capacity + slots)

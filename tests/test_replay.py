@@ -215,3 +215,12 @@ def test_a_step_over_which_the_vehicle_clock_stood_still_or_went_back_gets_no_cr
     assert not credit.record_if_possible(6, 0.0, 0.1)  # back to 0 s: another clock, history cleared
     assert not credit.assign(100.25).credited
     assert credit.record_if_possible(7, 0.1, 0.2) and credit.assign(0.15).assignments == ((7, 1.0),)
+
+
+def test_dqnhe_learns_from_env_plus_the_weighted_human_reward():
+    buffer = ReplayBuffer(capacity=2, state_dim=1, seed=0)
+    buffer.add([0.0], 0, 0.2, [1.0], False, human_reward=0.8)
+    slots = np.array([0])
+    assert buffer.rewards_of(slots, "both", human_weight=0.25)[0] == pytest.approx(0.4)
+    assert buffer.rewards_of(slots, "both")[0] == pytest.approx(1.0)  # the paper's plain sum
+    assert buffer.rewards_of(slots, "human", human_weight=0.25)[0] == pytest.approx(0.8)  # DQNH: the reward itself

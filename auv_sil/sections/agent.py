@@ -105,6 +105,10 @@ class AgentConfig:
     seed: int = 0
     """Seed of network initialisation, exploration and replay sampling."""
 
+    human_reward_weight: float = 1.0
+    """DQNHE learns from env reward + this x human reward (1: the paper's plain sum). The
+    environment reward is at most 0.4 per step; one verdict is worth several steps of it."""
+
     human_credit: Literal["step", "window"] = "step"
     """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
     transition whose action was executing at t_h (right when the stamp names the judged moment,
@@ -131,6 +135,7 @@ class AgentConfig:
                 f"must be <= replay_capacity ({self.replay_capacity}), got {self.batch_size}")
         require(0 <= self.learning_starts <= self.replay_capacity, "learning_starts",
                 f"must be in [0, replay_capacity], got {self.learning_starts}")
+        require(self.human_reward_weight >= 0, "human_reward_weight", f"must be >= 0, got {self.human_reward_weight}")
         require(self.train_every >= 1, "train_every", f"must be >= 1, got {self.train_every}")
         require(self.target_update_steps is None or self.target_update_steps >= 1, "target_update_steps",
                 f"must be >= 1, got {self.target_update_steps}")
