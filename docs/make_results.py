@@ -240,6 +240,7 @@ def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
                           for k in episodes]
                 quartiles = [statistics.quantiles(v, n=4) if len(v) > 1 else [v[0]] * 3 for v in values]
                 line, = ax.plot(episodes, [statistics.median(v) for v in values], marker="o",
+                                ls="--" if preset == NO_SELECTION else "-",  # where it is the same, the preset shows through
                                 color=COLOURS[preset], label=f"{preset} ({len(curves)} seeds)")
                 ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
                                 color=line.get_color(), alpha=0.2)
