@@ -225,7 +225,10 @@ def test_the_station_pauses_and_stops_the_learner_over_the_wire(tmp_path, sim):
     run_dir = tmp_path / "run"
     proc = Proc(["learn", "--config", str(CONFIGS / "line.yaml"), "--master", f"udpin:127.0.0.1:{sim}",
                  "--agent", "dqnh", "--episodes", "50", "--run-dir", str(run_dir),
-                 "--station", f"udpin:127.0.0.1:{station_port}", "--set", "trainer.kind=human"], cwd=tmp_path)
+                 "--station", f"udpin:127.0.0.1:{station_port}", "--set", "trainer.kind=human",
+                 # no periodic checkpoint: exploring episodes are short, and how many end while the
+                 # test pauses depends on the machine's load; the one checkpoint is the stop's
+                 "--set", "episode.checkpoint_every=1000"], cwd=tmp_path)
     seen = {"state": None, "step": None}
 
     def listen(seconds: float, until=lambda: False) -> None:
