@@ -284,7 +284,8 @@ class DQNAgent:
         cfg = self.cfg
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
-        batch = self.replay.sample(cfg.batch_size, self.reward_source, cfg.human_reward_weight)
+        batch = self.replay.sample(cfg.batch_size, self.reward_source, cfg.human_reward_weight,
+                                   cfg.n_step, cfg.gamma)
 
         states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array
@@ -294,7 +295,7 @@ class DQNAgent:
             next_value = next_q_target.ravel()[picked]
         else:
             next_value = next_q_target.max(axis=1)
-        td_target = batch.rewards + cfg.gamma * next_value * (1.0 - batch.dones)
+        td_target = batch.rewards + batch.bootstrap_discounts * next_value * (1.0 - batch.dones)
 
         q, inputs = forward_keeping_inputs(self.params, states)
         q_taken = q.ravel()[taken]

@@ -24,10 +24,11 @@ class ReplayBatch:
 
     states: np.ndarray  # (B, state_dim) float32
     actions: np.ndarray  # (B,) int64
-    rewards: np.ndarray  # (B,) float32, from the requested reward source
-    next_states: np.ndarray  # (B, state_dim) float32
+    rewards: np.ndarray  # (B,) float32, from the requested reward source (n-step: discounted sum)
+    next_states: np.ndarray  # (B, state_dim) float32, the state to bootstrap from
     dones: np.ndarray  # (B,) float32, 1.0 where the episode terminated (no bootstrap)
-    transition_ids: np.ndarray  # (B,) int64
+    transition_ids: np.ndarray  # (B,) int64, of the first transition of each row
+    bootstrap_discounts: np.ndarray  # (B,) float32, gamma ** (transitions summed): weighs Q(next)
 
 
 class ReplayBuffer:
@@ -86,17 +87,45 @@ class ReplayBuffer:
             return self.env_rewards[slots] + np.float32(human_weight) * self.human_rewards[slots]
         raise ValueError(f"reward_source must be 'env', 'human' or 'both', got {reward_source!r}")
 
-    def sample(self, batch_size: int, reward_source: RewardSource, human_weight: float = 1.0) -> ReplayBatch:
-        """A uniform minibatch (with replacement) of stored transitions."""
+    def sample(self, batch_size: int, reward_source: RewardSource, human_weight: float = 1.0,
+               n_step: int = 1, gamma: float = 0.0) -> ReplayBatch:
+        """A uniform minibatch (with replacement) of stored transitions. With n_step > 1 each row
+        is an n-step return from the sampled transition on: its reward and up to n - 1 following
+        ones, discounted by gamma, summed at sample time (so late human reward counts), stopping
+        early where the episode terminated, where the next stored transition does not start
+        where this one ended (a new episode, a pause), or at the newest transition."""
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay buffer")
+        if n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
         slots = self.rng.integers(0, len(self), size=batch_size)
         rewards = self.rewards_of(slots, reward_source, human_weight)
         # slot -> id: slots below the write position hold the newest lap of ids
         lap_start = self.next_id - self.next_id % self.capacity
         ids = np.where(slots < self.next_id % self.capacity, lap_start + slots, lap_start - self.capacity + slots)
-        return ReplayBatch(self.states[slots], self.actions[slots], rewards, self.next_states[slots],
-                           self.dones[slots], ids.astype(np.int64))
+        last, discounts = slots, np.full(batch_size, np.float32(gamma), dtype=np.float32)
+        if n_step > 1:
+            rewards, last, discounts = self._n_step_returns(ids, rewards, reward_source, human_weight, n_step, gamma)
+        return ReplayBatch(self.states[slots], self.actions[slots], rewards, self.next_states[last],
+                           self.dones[last], ids.astype(np.int64), discounts)
+
+    def _n_step_returns(self, ids: np.ndarray, rewards: np.ndarray, reward_source: RewardSource,
+                        human_weight: float, n_step: int, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(discounted reward sums, slot of each row's last transition, gamma ** transitions)."""
+        returns, last = rewards.copy(), ids % self.capacity
+        discounts = np.full(len(ids), np.float32(gamma), dtype=np.float32)
+        extends = self.dones[last] == 0
+        for k in range(1, n_step):
+            follower = ids + k
+            extends &= follower < self.next_id
+            follower_slot = follower % self.capacity
+            extends &= np.all(self.states[follower_slot] == self.next_states[last], axis=1)
+            rows = np.flatnonzero(extends)
+            returns[rows] += discounts[rows] * self.rewards_of(follower_slot[rows], reward_source, human_weight)
+            discounts[rows] *= np.float32(gamma)
+            last = np.where(extends, follower_slot, last)
+            extends &= self.dones[follower_slot] == 0
+        return returns, last, discounts
 
     def recent_states(self, count: int) -> np.ndarray:
         """The states of the last `count` transitions stored (fewer while the buffer holds

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -367,3 +368,39 @@ def test_impossible_values_name_the_key(override, key):
     with pytest.raises(ConfigError) as err:
         load_config(None, [override])
     assert err.value.key == key, str(err.value)
+
+
+def test_dqnhe_with_human_reward_weight_0_updates_exactly_as_dqne():
+    """The agent hands its human_reward_weight to replay: at 0 the human column drops out."""
+    losses = {}
+    for kind, weight in (("dqne", 1.0), ("dqnhe", 0.0), ("dqnhe", 1.0)):
+        agent = DQNAgent(agent_config(f"agent.kind={kind}", f"agent.human_reward_weight={weight}",
+                                      "agent.learning_starts=64"), state_dim=2)
+        rng = np.random.default_rng(3)
+        for _ in range(120):
+            state = rng.uniform(-1, 1, size=2)
+            transition_id = agent.observe(state, int(rng.integers(7)), float(state[0]), state, False)
+            agent.replay.add_human_reward(transition_id, 0.8 if state[1] > 0 else -0.8)
+            agent.update()
+        losses[kind, weight] = [agent.update() for _ in range(5)]
+    assert losses["dqnhe", 0.0] == losses["dqne", 1.0]
+    assert losses["dqnhe", 1.0] != losses["dqne", 1.0]
+
+
+def test_n_step_update_bootstraps_from_the_state_n_steps_on():
+    """Two chained transitions, 2-step targets: the first is r0 + gamma r1 + gamma^2 max Q(s2),
+    the newest (nothing follows yet) r1 + gamma max Q(s2); the loss is the mean over the rows sampled."""
+    cfg = agent_config("agent.preset=paper", "agent.n_step=2", "agent.seed=1", batch_size=2,
+                       replay_capacity=2, learning_starts=1, target_update_steps=1000, gamma=0.9)
+    agent = DQNAgent(cfg, state_dim=2)
+    s0, s1, s2 = np.array([0.2, -0.4]), np.array([1.0, 0.5]), np.array([-0.3, 0.8])
+    agent.observe(s0, 2, 0.7, s1, False)
+    agent.observe(s1, 4, -0.2, s2, False)
+    with torch.no_grad():  # the target network is the initial online one (no copy before 1000)
+        q_next = float(agent.q_network(torch.tensor(s2[None], dtype=torch.float32)).max())
+        q = agent.q_network(torch.tensor(np.stack([s0, s1]), dtype=torch.float32))
+    expected = {0: (float(q[0, 2]) - (0.7 + 0.9 * -0.2 + 0.81 * q_next)) ** 2,
+                1: (float(q[1, 4]) - (-0.2 + 0.9 * q_next)) ** 2}
+    slots = copy.deepcopy(agent.replay.rng).integers(0, 2, size=2)  # the rows update samples
+    assert set(slots) == {0, 1}  # seed 1 samples both rows
+    assert agent.update() == pytest.approx(np.mean([expected[int(k)] for k in slots]), rel=1e-5)

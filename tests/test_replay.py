@@ -224,3 +224,49 @@ def test_dqnhe_learns_from_env_plus_the_weighted_human_reward():
     assert buffer.rewards_of(slots, "both", human_weight=0.25)[0] == pytest.approx(0.4)
     assert buffer.rewards_of(slots, "both")[0] == pytest.approx(1.0)  # the paper's plain sum
     assert buffer.rewards_of(slots, "human", human_weight=0.25)[0] == pytest.approx(0.8)  # DQNH: the reward itself
+
+
+# ---- n-step returns -------------------------------------------------------------------------
+
+
+def chain(buffer: ReplayBuffer, rewards: list[float], start: float = 0.0, done_at: int | None = None) -> list[int]:
+    """One episode of transitions s_k -> s_k+1 with these env rewards (state k: [start + k])."""
+    return [buffer.add([start + k], 0, r, [start + k + 1], k == done_at) for k, r in enumerate(rewards)]
+
+
+def row_of(buffer: ReplayBuffer, transition_id: int, **kwargs):
+    """The sampled row of one transition (sampling with replacement hits every id of a few)."""
+    batch = buffer.sample(256, "env", **kwargs)
+    i = int(np.flatnonzero(batch.transition_ids == transition_id)[0])
+    return batch.rewards[i], batch.next_states[i, 0], batch.dones[i], batch.bootstrap_discounts[i]
+
+
+def test_n_step_rows_sum_the_next_rewards_discounted_and_bootstrap_n_steps_on():
+    buffer = ReplayBuffer(capacity=16, state_dim=1, seed=0)
+    chain(buffer, [1.0, 2.0, 4.0, 8.0, 0.0])
+    reward, next_state, done, discount = row_of(buffer, 0, n_step=3, gamma=0.5)
+    assert (reward, next_state, done, discount) == (1.0 + 0.5 * 2.0 + 0.25 * 4.0, 3.0, 0.0, 0.125)
+    assert row_of(buffer, 0, n_step=1, gamma=0.5) == (1.0, 1.0, 0.0, 0.5)  # the one-step target
+
+
+def test_n_step_rows_stop_at_a_termination_a_new_episode_and_the_newest_transition():
+    buffer = ReplayBuffer(capacity=16, state_dim=1, seed=0)
+    chain(buffer, [1.0, 2.0, 4.0], done_at=1)  # ids 0-2: terminated at id 1 (id 2 is not reached)
+    chain(buffer, [1.0, 2.0], start=10.0)  # ids 3, 4: a new episode (its first state is not id 1's next)
+    assert row_of(buffer, 0, n_step=3, gamma=0.5) == (2.0, 2.0, 1.0, 0.25)  # no bootstrap after the end
+    assert row_of(buffer, 2, n_step=3, gamma=0.5) == (4.0, 3.0, 0.0, 0.5)  # cut by the new episode
+    assert row_of(buffer, 4, n_step=3, gamma=0.5) == (2.0, 12.0, 0.0, 0.5)  # the newest: nothing follows
+
+
+def test_n_step_rows_count_human_reward_credited_after_the_transition_was_stored():
+    buffer = ReplayBuffer(capacity=16, state_dim=1, seed=0)
+    ids = chain(buffer, [0.0, 0.0, 0.0])
+    assert buffer.add_human_reward(ids[1], 0.8)
+    batch = buffer.sample(256, "human", n_step=2, gamma=0.5)
+    assert batch.rewards[batch.transition_ids == ids[0]][0] == pytest.approx(0.4)
+
+
+def test_n_step_rows_across_the_ring_wrap_follow_ids_not_slots():
+    buffer = ReplayBuffer(capacity=4, state_dim=1, seed=0)
+    chain(buffer, [1.0, 1.0, 1.0, 1.0, 1.0, 2.0])  # ids 0..5; slots hold 2, 3, 4, 5
+    assert row_of(buffer, 3, n_step=3, gamma=0.5) == (1.0 + 0.5 * 1.0 + 0.25 * 2.0, 6.0, 0.0, 0.125)

@@ -13,6 +13,7 @@ by the config loader, `auv_sil.config.load_config`).
     target_update_steps   200          1
     normalise_state       false        true   (state / features.STATE_SCALE)
     policy_selection_starts 0          4      (keep the last network that loses no start)
+    n_step                1            1      (one-step TD targets)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
@@ -29,9 +30,9 @@ from auv_sil.config import require
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
-              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0},
+              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0, "n_step": 1},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
-                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4},
+                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4, "n_step": 1},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -94,6 +95,11 @@ class AgentConfig:
     with the newest network either way, exactly as without selection. 0: the policy is always the
     newest network (the paper). None: from the preset (improved 4). Only with evaluations
     (episode.eval_every > 0): a run without them has no policy but the newest network."""
+    n_step: int | None = None
+    """TD targets over this many transitions: r_t + gamma r_t+1 + ... + gamma^n max Q(s_t+n),
+    summed at sample time from replay (learner/replay.py), cut short where an episode ends. A
+    reward, the trainer's verdict above all, then reaches the state n steps before it in one
+    update instead of n. None: from the preset."""
     epsilon_start: float = 1.0
     """Exploration rate in episode 0."""
     epsilon_end: float = 0.05
@@ -145,6 +151,7 @@ class AgentConfig:
             require(0 <= getattr(self, key) <= 1, key, f"must be in [0, 1], got {getattr(self, key)}")
         require(self.policy_selection_starts is None or 0 <= self.policy_selection_starts <= 16,
                 "policy_selection_starts", "must be in [0, 16]")
+        require(self.n_step is None or 1 <= self.n_step <= 50, "n_step", f"must be in [1, 50], got {self.n_step}")
         require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")
         require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
