@@ -2,6 +2,7 @@
 both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
 
     python docs/make_results.py --improved SWEEP --paper SWEEP [--tuning DIR] [--compare RESULTS]
+                                [--probe LABEL=SWEEP[,SWEEP...] ...]
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
@@ -12,7 +13,9 @@ which every run records; selection leaves training unchanged), reported as rows 
 --compare is the docs/results/improved/ folder of an earlier improved sweep run without selection
 (e.g. from `git worktree add` of an earlier commit): how many of its runs the selection runs,
 judged without selection, repeat value for value is printed, per agent. Without --tuning the
-tuning and selection tables (DQNE on the tuning seeds) are left as they are. Writes, under
+tuning and selection tables (DQNE on the tuning seeds) are left as they are. Each --probe is one
+setting tried on the tuning seeds (the sweeps that ran it, e.g. one per agent): probes.md and
+the <!-- probes --> table compare them cell by cell (without --probe: left as they are). Writes, under
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
 presets.md (the headline table against the issue's targets and the presets side by side),
 tuning.md (the ablation), selection.md (policy selection on the tuning seeds, the same runs with
@@ -219,6 +222,36 @@ def tuning_table(tuning: Path, references: dict[str, float]) -> str:
     return "\n".join(lines) + "\n"
 
 
+PROBE_EPISODES = (10, 20, 30)  # greedy evaluations shown: how fast a setting learns, not only where it ends
+
+
+def probe_table(probes: dict[str, list[Path]]) -> str:
+    """Settings tried on the tuning seeds, per task and agent, each with every sweep given for it;
+    RMS against LOS+PID from the same sweep's evaluation starts."""
+    lines = ["| task | agent | setting | seeds | converged | episodes to converge, median [min-max] | "
+             + " | ".join(f"median greedy mean abs d at episode {e} (m)" for e in PROBE_EPISODES)
+             + " | final greedy RMS / LOS+PID's | seeds with a lost start in the last 3 evaluations |",
+             "|---|---|---|---|---|---|" + "---|" * len(PROBE_EPISODES) + "---|---|"]
+    for task in TASKS:
+        for agent in AGENTS:
+            for label, outs in probes.items():
+                runs = [(out, r) for out in outs for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                if not runs:
+                    continue
+                g = group([r for _, r in runs])
+                ratios = [run_figures(evaluations(r))["final_rms"] / same_start_rms(out, task) for out, r in runs]
+                at = []
+                for episode in PROBE_EPISODES:
+                    values = [float(row["eval_mean_abs_d_m"]) for _, r in runs for row in evaluations(r)
+                              if int(row["episode"]) == episode]
+                    at.append(f"{statistics.median(values):.2f}" if len(values) == len(runs) else "-")
+                seeds = sorted(seed_of(r) for _, r in runs)
+                lines.append(f"| {task} | {agent.upper()} | {label} | {seeds[0]}-{seeds[-1]} | "
+                             f"{g['converged']}/{g['seeds']} | {converge_text(g)} | {' | '.join(at)} | "
+                             f"{statistics.fmean(ratios):.2f} | {g['lost_last3']} |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
     import matplotlib
 
@@ -299,7 +332,15 @@ def main() -> None:
     parser.add_argument("--paper", type=Path, required=True)
     parser.add_argument("--tuning", type=Path, help="the tuning sweeps (unset: their tables stay as they are)")
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
+    parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
+                        help="a setting tried on the tuning seeds and the sweeps that ran it (repeatable)")
     args = parser.parse_args()
+    probes: dict[str, list[Path]] = {}
+    for probe in args.probe:
+        label, sep, outs = probe.partition("=")
+        if not sep or not outs:
+            raise SystemExit(f"--probe {probe!r}: expected LABEL=SWEEP[,SWEEP...]")
+        probes[label] = [Path(o) for o in outs.split(",")]
     sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
     for preset in ("improved", "paper"):
         copy_sweep(sweeps[preset][0], preset)
@@ -319,6 +360,11 @@ def main() -> None:
     if args.compare:
         for agent, (runs, same) in same_training(args.improved, args.compare).items():
             print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
+    if probes:
+        table = probe_table(probes)
+        (RESULTS / "probes.md").write_text(table)
+        fill(RESULTS / "README.md", "probes", table)
+        print(table)
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())

@@ -264,8 +264,8 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
                                 "--lockstep", "--out", f"udpout:127.0.0.1:{learner_port}", "--tlog", ""],
                                cwd=tmp_path, stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     stop = threading.Event()
-    sent, bad, episodes_at_blast_end, kernel_drops = [0], [0], [None], [0]
-    bad_per_datagram: list[int] = []
+    sent, episodes_at_blast_end, kernel_drops = [0], [None], [0]
+    bad_per_datagram: list[int] = []  # bad frames in each datagram sent, by a reference parse
 
     def rows(path: Path) -> int:
         return max(len(path.read_text().splitlines()) - 1, 0) if path.exists() else 0
@@ -276,7 +276,6 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
             while not stop.is_set() and sent[0] < 1000:
                 datagram = fuzzer.datagram()[1]
                 bad_per_datagram.append(reference_parse(ref, datagram)[1])
-                bad[0] += bad_per_datagram[-1]
                 s.sendto(datagram, ("127.0.0.1", learner_port))
                 sent[0] += 1
                 time.sleep(0.0005)  # a few per step: within the socket buffer while the learner keeps up
@@ -306,13 +305,14 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
     assert learner.returncode == 0 and "Traceback" not in err, err[-3000:]
     assert json.loads(out.strip().splitlines()[-1])["episodes_done"] == 10
     # a whole episode ran after the last datagram: it polled its socket empty many times since
-    assert sent[0] == 1000 and bad[0] > 1000 and episodes_at_blast_end[0] < 9
+    bad = sum(bad_per_datagram)
+    assert sent[0] == 1000 and bad > 1000 and episodes_at_blast_end[0] < 9
     link = json.loads(err.split("link summary: ", 1)[1].splitlines()[0])
     # every bad frame that reached the socket is counted; on a loaded machine the kernel may drop
     # datagrams while the learner is descheduled (its socket's drop counter says how many, not
     # which: at most the bad frames of that many of the worst datagrams are lost)
     lost_at_most = sum(sorted(bad_per_datagram, reverse=True)[:kernel_drops[0]])
-    assert bad[0] - lost_at_most <= link["bad_data"] <= bad[0], (link["bad_data"], bad[0], kernel_drops[0])
+    assert bad - lost_at_most <= link["bad_data"] <= bad, (link["bad_data"], bad, kernel_drops[0])
     assert kernel_drops[0] < 100
 
 
