@@ -3,6 +3,7 @@ both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-..
 
     python docs/make_results.py --improved SWEEP --paper SWEEP [--tuning DIR] [--compare RESULTS]
                                 [--probe LABEL=SWEEP[,SWEEP...] ...]
+    python docs/make_results.py --probe LABEL=SWEEP[,SWEEP...] ...   (the probe table alone)
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
@@ -328,8 +329,8 @@ def fill(path: Path, name: str, text: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--improved", type=Path, required=True)
-    parser.add_argument("--paper", type=Path, required=True)
+    parser.add_argument("--improved", type=Path, help="the improved preset's report sweep (with --paper)")
+    parser.add_argument("--paper", type=Path, help="the paper preset's report sweep (with --improved)")
     parser.add_argument("--tuning", type=Path, help="the tuning sweeps (unset: their tables stay as they are)")
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
@@ -341,6 +342,17 @@ def main() -> None:
         if not sep or not outs:
             raise SystemExit(f"--probe {probe!r}: expected LABEL=SWEEP[,SWEEP...]")
         probes[label] = [Path(o) for o in outs.split(",")]
+    if (args.improved is None) != (args.paper is None):
+        raise SystemExit("--improved and --paper go together (neither: only the --probe table is written)")
+    if probes:
+        table = probe_table(probes)
+        (RESULTS / "probes.md").write_text(table)
+        fill(RESULTS / "README.md", "probes", table)
+        print(table)
+    if args.improved is None:
+        if not probes:
+            raise SystemExit("nothing to write: give --improved and --paper, or --probe")
+        return
     sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
     for preset in ("improved", "paper"):
         copy_sweep(sweeps[preset][0], preset)
@@ -360,11 +372,6 @@ def main() -> None:
     if args.compare:
         for agent, (runs, same) in same_training(args.improved, args.compare).items():
             print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
-    if probes:
-        table = probe_table(probes)
-        (RESULTS / "probes.md").write_text(table)
-        fill(RESULTS / "README.md", "probes", table)
-        print(table)
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
     print((RESULTS / "presets.md").read_text())
