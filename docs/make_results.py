@@ -344,14 +344,14 @@ def main() -> None:
         probes[label] = [Path(o) for o in outs.split(",")]
     if (args.improved is None) != (args.paper is None):
         raise SystemExit("--improved and --paper go together (neither: only the --probe table is written)")
+    if args.improved is None and not probes:
+        raise SystemExit("nothing to write: give --improved and --paper, or --probe")
     if probes:
         table = probe_table(probes)
         (RESULTS / "probes.md").write_text(table)
         fill(RESULTS / "README.md", "probes", table)
         print(table)
     if args.improved is None:
-        if not probes:
-            raise SystemExit("nothing to write: give --improved and --paper, or --probe")
         return
     sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
     for preset in ("improved", "paper"):
