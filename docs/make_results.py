@@ -7,7 +7,8 @@ both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-..
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
-starts); DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
+starts); --paper may also be docs/results/paper itself, the runs it holds, where the paper preset's
+code did not change since they ran (then nothing under it is rewritten). DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
 agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
 also give the preset without selection (`without_selection`: the newest network's evaluations,
 which every run records; selection leaves training unchanged), reported as rows of their own.
@@ -33,6 +34,7 @@ import json
 import shutil
 import statistics
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -69,13 +71,30 @@ TUNING_EPISODES = {"line": 15, "sinusoid": 30}  # a longer run's first 15 episod
 TUNING_SEEDS = range(100, 105)  # every variant ran these (the improved preset on the line also 105-109)
 
 
-def runs_of(out: Path) -> list[Path]:
-    return sorted(p for p in (out / "runs").iterdir() if (p / "done.json").exists())  # finished runs only
+@dataclass(frozen=True)
+class Run:
+    name: str  # task__agent__seedN, as experiment names its run directories
+    eval_csv: Path
 
 
-def evaluations(run: Path, up_to: int | None = None, selection: bool = True) -> list[dict[str, str]]:
+def is_results_folder(out: Path) -> bool:
+    """A docs/results/<preset>/ folder (what this script wrote from a sweep), not a sweep."""
+    return not (out / "runs").exists() and any((out / task / "eval").is_dir() for task in TASKS)
+
+
+def runs_of(out: Path) -> list[Run]:
+    """The finished runs of a sweep (runs/* with a done.json), or of a results folder (its
+    <task>/eval/*.csv: a preset whose code did not change need not be run again to be tabled)."""
+    if is_results_folder(out):
+        return sorted((Run(csv.stem, csv) for task in TASKS for csv in (out / task / "eval").glob("*.csv")),
+                      key=lambda r: r.name)
+    return sorted((Run(p.name, p / "eval.csv") for p in (out / "runs").iterdir() if (p / "done.json").exists()),
+                  key=lambda r: r.name)
+
+
+def evaluations(run: Run, up_to: int | None = None, selection: bool = True) -> list[dict[str, str]]:
     """A run's eval.csv rows (up to an episode); selection False: as without policy selection."""
-    rows = read_csv(run / "eval.csv")
+    rows = read_csv(run.eval_csv)
     rows = rows if selection else without_selection(rows)
     return [r for r in rows if up_to is None or int(r["episode"]) <= up_to]
 
@@ -94,7 +113,7 @@ def same_start_rms(out: Path, task: str) -> float:
     return json.loads((out / "baseline" / f"{task}_eval_starts.json").read_text())["rms_cross_track_m"]
 
 
-def group(runs: list[Path], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
+def group(runs: list[Run], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
     figures = [run_figures(evaluations(r, up_to, selection)) for r in runs]
     reached = [f["converged"] for f in figures if f["converged"] is not None]
     changes = [f["policy_change_last3"] for f in figures if f["policy_change_last3"] is not None]
@@ -199,7 +218,7 @@ def selection_table(tuning: Path, references: dict[str, float]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def seed_of(run: Path) -> int:
+def seed_of(run: Run) -> int:
     return int(run.name.split("__seed")[1].split("__")[0])
 
 
@@ -307,7 +326,7 @@ def copy_sweep(out: Path, preset: str, summaries: bool = True) -> None:
         (dest / "eval").mkdir(parents=True)
         for run in runs_of(out):
             if run.name.startswith(f"{task}__"):
-                shutil.copy(run / "eval.csv", dest / "eval" / f"{run.name}.csv")
+                shutil.copy(run.eval_csv, dest / "eval" / f"{run.name}.csv")
         for figure in ("trajectories", "tracking_error", "cumulative_reward"):
             source = out / f"{figure}_{task}.png"
             if source.exists():
@@ -330,7 +349,8 @@ def fill(path: Path, name: str, text: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--improved", type=Path, help="the improved preset's report sweep (with --paper)")
-    parser.add_argument("--paper", type=Path, help="the paper preset's report sweep (with --improved)")
+    parser.add_argument("--paper", type=Path, help="the paper preset's report sweep (with --improved), or "
+                        "docs/results/paper itself where the paper preset's code is unchanged since it was written")
     parser.add_argument("--tuning", type=Path, help="the tuning sweeps (unset: their tables stay as they are)")
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
@@ -340,12 +360,12 @@ def main() -> None:
     for probe in args.probe:
         label, sep, outs = probe.partition("=")
         if not sep or not outs:
-            raise SystemExit(f"--probe {probe!r}: expected LABEL=SWEEP[,SWEEP...]")
+            parser.error(f"--probe {probe!r}: expected LABEL=SWEEP[,SWEEP...]")
         probes[label] = [Path(o) for o in outs.split(",")]
     if (args.improved is None) != (args.paper is None):
-        raise SystemExit("--improved and --paper go together (neither: only the --probe table is written)")
+        parser.error("--improved and --paper go together (neither: only the --probe table is written)")
     if args.improved is None and not probes:
-        raise SystemExit("nothing to write: give --improved and --paper, or --probe")
+        parser.error("nothing to write: give --improved and --paper, or --probe")
     if probes:
         table = probe_table(probes)
         (RESULTS / "probes.md").write_text(table)
@@ -355,7 +375,8 @@ def main() -> None:
         return
     sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
     for preset in ("improved", "paper"):
-        copy_sweep(sweeps[preset][0], preset)
+        if not is_results_folder(sweeps[preset][0]):  # a results folder is already what it would be copied to
+            copy_sweep(sweeps[preset][0], preset)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
     bar, side_by_side = presets.split("## ")[1:]  # the two sections, each "title\n\ntable"
