@@ -8,7 +8,8 @@ both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-..
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
 starts); --paper may also be docs/results/paper itself, the runs it holds, where the paper preset's
-code did not change since they ran (then nothing under it is rewritten). DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
+code did not change since they ran (then nothing under it is rewritten). DIR holds one
+experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
 agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
 also give the preset without selection (`without_selection`: the newest network's evaluations,
 which every run records; selection leaves training unchanged), reported as rows of their own.
