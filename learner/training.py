@@ -20,7 +20,7 @@ import logging
 import math
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -109,7 +109,8 @@ class Learner:
         if resume:
             self._restore(checkpoints.read(run_dir / CHECKPOINT, self.agent, kind=config.agent.kind))
         else:
-            dump_config(config, run_dir / "config.yaml")
+            # the agent's preset values written out: what this run learned with, whatever the preset says later
+            dump_config(replace(config, agent=self.agent.cfg), run_dir / "config.yaml")
         self.bridge = Bridge(config, master, str(run_dir / "learner.tlog"))
         self.recorder = Recorder.open(config.recording, recording_id_for(run_dir), "learner",
                                       save_path=part_path(run_dir, "learner"), name=run_dir.name,

@@ -333,6 +333,13 @@ def test_presets_resolve_and_explicit_values_win():
     assert DQNAgent(agent_config("agent.preset=paper"), 2).cfg.loss == "mse"
 
 
+def test_improved_preset_gives_dqnhe_alone_three_step_targets():
+    by_kind = {kind: agent_config(f"agent.kind={kind}").resolved().n_step for kind in ("dqne", "dqnh", "dqnhe")}
+    assert by_kind == {"dqne": 1, "dqnh": 1, "dqnhe": 3}
+    assert agent_config("agent.kind=dqnhe", "agent.preset=paper").resolved().n_step == 1
+    assert agent_config("agent.kind=dqnhe", "agent.n_step=1").resolved().n_step == 1  # explicit wins
+
+
 def test_defaults():
     cfg = load_config().agent
     assert cfg.rudder_actions_deg == (-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0)

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from auv_sil import feedback
 from auv_sil.mav import connect, mavlink, read_messages
@@ -60,6 +61,8 @@ def test_dqne_run_writes_config_metrics_checkpoint_and_tlog(tmp_path, sim):
     assert all(r["termination"] in ("path_end", "corridor", "step_limit") for r in rows)
     assert float(rows[-1]["mean_loss"]) > 0
     assert (run_dir / "config.yaml").exists() and (run_dir / "checkpoint.pt").exists()
+    written = yaml.safe_load((run_dir / "config.yaml").read_text())["agent"]
+    assert (written["preset"], written["loss"], written["n_step"]) == ("improved", "huber", 1)  # resolved
     from auv_sil.mav import mavutil
     log = mavutil.mavlink_connection(str(run_dir / "learner.tlog"))
     assert log.recv_match(type="SIM_STATE") is not None

@@ -13,7 +13,7 @@ by the config loader, `auv_sil.config.load_config`).
     target_update_steps   200          1
     normalise_state       false        true   (state / features.STATE_SCALE)
     policy_selection_starts 0          4      (keep the last network that loses no start)
-    n_step                1            1      (one-step TD targets)
+    n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
@@ -35,6 +35,13 @@ PRESETS: dict[str, dict[str, object]] = {
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4, "n_step": 1},
 }
 """Values of the preset-controlled agent fields, per preset."""
+
+KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
+    "paper": {},
+    "improved": {"dqnhe": {"n_step": 3}},
+}
+"""Per preset, values for one agent kind over PRESETS: where a change was measured to help one
+agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -169,6 +176,6 @@ class AgentConfig:
 
     def resolved(self) -> "AgentConfig":
         """This config with every preset-controlled field (None) filled in from `preset`."""
-        preset = PRESETS[self.preset]
+        preset = {**PRESETS[self.preset], **KIND_PRESETS[self.preset].get(self.kind, {})}
         filled = {key: value for key, value in preset.items() if getattr(self, key) is None}
         return replace(self, **filled)
