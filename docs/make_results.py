@@ -7,8 +7,10 @@ both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-..
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
 on it once more after it finished to add anything missing, such as LOS+PID from the evaluation
-starts); --paper may also be docs/results/paper itself, the runs it holds, where the paper preset's
-code did not change since they ran (then nothing under it is rewritten). DIR holds one
+starts). --improved and --paper also take several sources, merged run by run (a later one's run
+over an earlier's), and a source may be a results folder such as docs/results/paper, the runs it
+holds: cells whose code did not change are not run again to be tabled (`--improved
+docs/results/improved,SWEEP` with SWEEP the cells run again; `--paper docs/results/paper`). DIR holds one
 experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
 agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
 also give the preset without selection (`without_selection`: the newest network's evaluations,
@@ -83,14 +85,18 @@ def is_results_folder(out: Path) -> bool:
     return not (out / "runs").exists() and any((out / task / "eval").is_dir() for task in TASKS)
 
 
-def runs_of(out: Path) -> list[Run]:
-    """The finished runs of a sweep (runs/* with a done.json), or of a results folder (its
-    <task>/eval/*.csv: a preset whose code did not change need not be run again to be tabled)."""
-    if is_results_folder(out):
-        return sorted((Run(csv.stem, csv) for task in TASKS for csv in (out / task / "eval").glob("*.csv")),
-                      key=lambda r: r.name)
-    return sorted((Run(p.name, p / "eval.csv") for p in (out / "runs").iterdir() if (p / "done.json").exists()),
-                  key=lambda r: r.name)
+def runs_of(*outs: Path) -> list[Run]:
+    """The finished runs of sweeps (runs/* with a done.json) or results folders (<task>/eval/*.csv:
+    cells whose code did not change need not be run again to be tabled); where two hold a run of
+    the same name, the later one's."""
+    by_name: dict[str, Run] = {}
+    for out in outs:
+        if is_results_folder(out):
+            found = [Run(csv.stem, csv) for task in TASKS for csv in (out / task / "eval").glob("*.csv")]
+        else:
+            found = [Run(p.name, p / "eval.csv") for p in (out / "runs").iterdir() if (p / "done.json").exists()]
+        by_name.update((run.name, run) for run in found)
+    return sorted(by_name.values(), key=lambda r: r.name)
 
 
 def evaluations(run: Run, up_to: int | None = None, selection: bool = True) -> list[dict[str, str]]:
@@ -110,8 +116,18 @@ def run_figures(rows: list[dict[str, str]]) -> dict[str, object]:
             "policy_change_last3": statistics.fmean(changes) if changes else None}
 
 
-def same_start_rms(out: Path, task: str) -> float:
-    return json.loads((out / "baseline" / f"{task}_eval_starts.json").read_text())["rms_cross_track_m"]
+def eval_starts_baseline(outs: tuple[Path, ...], task: str) -> dict[str, float]:
+    """LOS+PID from the evaluation starts, from the first of the sweeps that flew it."""
+    for out in outs:
+        path = out / "baseline" / f"{task}_eval_starts.json"
+        if path.exists():
+            return json.loads(path.read_text())
+    raise SystemExit(f"no {task} baseline/{task}_eval_starts.json in {', '.join(map(str, outs))}: "
+                     "run `auv-sil experiment` on the sweep once more to add it")
+
+
+def same_start_rms(outs: tuple[Path, ...], task: str) -> float:
+    return eval_starts_baseline(outs, task)["rms_cross_track_m"]
 
 
 def group(runs: list[Run], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
@@ -135,8 +151,10 @@ def converge_text(g: dict[str, object]) -> str:
     return f"{g['median']:g} [{low}-{high}]"
 
 
-def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
-    """sweeps: preset -> (experiment --out, judged with policy selection)."""
+Sweeps = dict[str, tuple[tuple[Path, ...], bool]]  # preset -> (its sources, judged with policy selection)
+
+
+def preset_tables(sweeps: Sweeps) -> str:
     lines = ["## The improved preset against the bar (seeds 0-9)", "",
              "| task | agent | converged (bar) | median episodes to converge (bar) | final greedy RMS / LOS+PID's, "
              "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
@@ -146,7 +164,7 @@ def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
         reference = same_start_rms(improved, task)
         for agent in AGENTS:
             for label, selection in (("", True), (", without selection", False)):
-                runs = [r for r in runs_of(improved) if r.name.startswith(f"{task}__{agent}__")]
+                runs = [r for r in runs_of(*improved) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
                 g = group(runs, selection=selection)
@@ -166,7 +184,7 @@ def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
         reference = same_start_rms(improved, task)  # LOS+PID does not depend on the agent preset
         for agent in AGENTS:
             for preset, (out, selection) in sweeps.items():
-                runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__{agent}__")]
+                runs = [r for r in runs_of(*out) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
                 g = group(runs, selection=selection)
@@ -174,7 +192,7 @@ def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
                              f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms']:.2f} | "
                              f"{g['final_rms'] / reference:.2f} | {g['lost_last3']} | "
                              f"{g['lost_after_10']} |")
-        base = json.loads((improved / "baseline" / f"{task}_eval_starts.json").read_text())
+        base = eval_starts_baseline(improved, task)
         lines.append(f"| {task} | LOS+PID (evaluation starts) | | | | {base['mean_abs_d_m']:.2f} | "
                      f"{base['rms_cross_track_m']:.2f} | 1.00 | | |")
     return "\n".join(lines) + "\n"
@@ -183,7 +201,7 @@ def preset_tables(sweeps: dict[str, tuple[Path, bool]]) -> str:
 EVAL_COLUMNS = ("episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations")
 
 
-def same_training(improved: Path, earlier: Path) -> dict[str, tuple[int, int]]:
+def same_training(improved: tuple[Path, ...], earlier: Path) -> dict[str, tuple[int, int]]:
     """Per agent: (runs of the improved sweep whose eval.csv an earlier sweep without selection
     left in `earlier` (a docs/results/<preset>/ folder), those whose evaluations without
     selection are the earlier run's, value for value). Policy selection leaves training
@@ -191,7 +209,7 @@ def same_training(improved: Path, earlier: Path) -> dict[str, tuple[int, int]]:
     def judged(rows: list[dict[str, str]]) -> list[tuple[str, ...]]:
         return [tuple(r[c] for c in EVAL_COLUMNS) for r in rows]
     counts: dict[str, tuple[int, int]] = {}
-    for run in runs_of(improved):
+    for run in runs_of(*improved):
         task, agent = run.name.split("__")[:2]
         twin = earlier / task / "eval" / f"{run.name}.csv"
         if twin.exists():
@@ -260,7 +278,7 @@ def probe_table(probes: dict[str, list[Path]]) -> str:
                 if not runs:
                     continue
                 g = group([r for _, r in runs])
-                ratios = [run_figures(evaluations(r))["final_rms"] / same_start_rms(out, task) for out, r in runs]
+                ratios = [run_figures(evaluations(r))["final_rms"] / same_start_rms((out,), task) for out, r in runs]
                 at = []
                 for episode in PROBE_EPISODES:
                     values = [float(row["eval_mean_abs_d_m"]) for _, r in runs for row in evaluations(r)
@@ -273,7 +291,7 @@ def probe_table(probes: dict[str, list[Path]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
+def plot_greedy(sweeps: Sweeps) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -285,7 +303,7 @@ def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
         for col, agent in enumerate(AGENTS):
             ax = axes[row][col]
             for preset, (out, selection) in sweeps.items():
-                curves = [evaluations(r, selection=selection) for r in runs_of(out)
+                curves = [evaluations(r, selection=selection) for r in runs_of(*out)
                           if r.name.startswith(f"{task}__{agent}__")]
                 if not curves:
                     continue
@@ -298,7 +316,7 @@ def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
                                 color=COLOURS[preset], label=f"{preset} ({len(curves)} seeds)")
                 ax.fill_between(episodes, [q[0] for q in quartiles], [q[2] for q in quartiles],
                                 color=line.get_color(), alpha=0.2)
-            base = json.loads((sweeps["improved"][0] / "baseline" / f"{task}_eval_starts.json").read_text())
+            base = eval_starts_baseline(sweeps["improved"][0], task)
             ax.axhline(base["mean_abs_d_m"], color="k", ls="--", lw=1, label="LOS+PID")
             ax.set_yscale("log")
             ax.set_yticks([1, 2, 5, 10, 20], ["1", "2", "5", "10", "20"])
@@ -317,24 +335,35 @@ def plot_greedy(sweeps: dict[str, tuple[Path, bool]]) -> Path:
     return path
 
 
-def copy_sweep(out: Path, preset: str, summaries: bool = True) -> None:
-    """A sweep's eval.csv files and figures under docs/results/<preset>/ (and its summary: a sweep
-    whose cells were run by several experiments has only the last one's)."""
+def copy_sweep(outs: tuple[Path, ...], preset: str) -> None:
+    """The sources' runs (eval.csv) under docs/results/<preset>/<task>/eval/, and a sweep's figures
+    and summary where one sweep is the only source. With several (cells run again over the
+    committed runs of the rest), the figures of a task stay as they were unless the last sweep ran
+    every agent on it, and the summary, one experiment's table, is removed: presets.md has them all."""
+    runs = {run.name: run.eval_csv.read_bytes() for run in runs_of(*outs)}  # read before anything is removed
+    sweeps = [out for out in outs if not is_results_folder(out)]
     for task in TASKS:
         dest = RESULTS / preset / task
-        if dest.exists():
-            shutil.rmtree(dest)
+        if (dest / "eval").exists():
+            shutil.rmtree(dest / "eval")
         (dest / "eval").mkdir(parents=True)
-        for run in runs_of(out):
-            if run.name.startswith(f"{task}__"):
-                shutil.copy(run.eval_csv, dest / "eval" / f"{run.name}.csv")
-        for figure in ("trajectories", "tracking_error", "cumulative_reward"):
-            source = out / f"{figure}_{task}.png"
-            if source.exists():
-                shutil.copy(source, dest / source.name)
+        for name, text in runs.items():
+            if name.startswith(f"{task}__"):
+                (dest / "eval" / f"{name}.csv").write_bytes(text)
+        if not sweeps:
+            continue
+        last = sweeps[-1]
+        ran = {run.name.split("__")[1] for run in runs_of(last) if run.name.startswith(f"{task}__")}
+        if len(outs) == 1 or ran == set(AGENTS):
+            for figure in ("trajectories", "tracking_error", "cumulative_reward"):
+                source = last / f"{figure}_{task}.png"
+                if source.exists():
+                    shutil.copy(source, dest / source.name)
     for name in ("summary.md", "summary.json", "summary.csv"):
-        if summaries and (out / name).exists():
-            shutil.copy(out / name, RESULTS / preset / name)
+        if len(outs) == 1 and sweeps and (sweeps[0] / name).exists():
+            shutil.copy(sweeps[0] / name, RESULTS / preset / name)
+        elif len(outs) > 1:
+            (RESULTS / preset / name).unlink(missing_ok=True)
 
 
 def fill(path: Path, name: str, text: str) -> None:
@@ -349,9 +378,11 @@ def fill(path: Path, name: str, text: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--improved", type=Path, help="the improved preset's report sweep (with --paper)")
-    parser.add_argument("--paper", type=Path, help="the paper preset's report sweep (with --improved), or "
-                        "docs/results/paper itself where the paper preset's code is unchanged since it was written")
+    parser.add_argument("--improved", metavar="SOURCE[,SOURCE...]",
+                        help="the improved preset's report sweep (with --paper); several: merged by run, a later "
+                        "one's run over an earlier's (e.g. docs/results/improved,SWEEP: cells run again over the rest)")
+    parser.add_argument("--paper", metavar="SOURCE[,SOURCE...]", help="the paper preset's, likewise (with --improved), "
+                        "e.g. docs/results/paper itself where the paper preset's code did not change")
     parser.add_argument("--tuning", type=Path, help="the tuning sweeps (unset: their tables stay as they are)")
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
@@ -374,9 +405,18 @@ def main() -> None:
         print(table)
     if args.improved is None:
         return
-    sweeps = {"improved": (args.improved, True), NO_SELECTION: (args.improved, False), "paper": (args.paper, True)}
+    improved = tuple(Path(o) for o in args.improved.split(","))
+    paper = tuple(Path(o) for o in args.paper.split(","))
+    for out in improved + paper:
+        if not (out / "runs").is_dir() and not is_results_folder(out):
+            parser.error(f"{out}: neither a sweep (runs/) nor a results folder (<task>/eval/)")
+    for task in TASKS:
+        if not any((o / "baseline" / f"{task}_eval_starts.json").exists() for o in improved):
+            parser.error(f"--improved: no baseline/{task}_eval_starts.json in any sweep of it (run `auv-sil "
+                         "experiment` on the sweep once more to add LOS+PID from the evaluation starts)")
+    sweeps: Sweeps = {"improved": (improved, True), NO_SELECTION: (improved, False), "paper": (paper, True)}
     for preset in ("improved", "paper"):
-        if not is_results_folder(sweeps[preset][0]):  # a results folder is already what it would be copied to
+        if [o.resolve() for o in sweeps[preset][0]] != [RESULTS / preset]:  # that alone is what would be written
             copy_sweep(sweeps[preset][0], preset)
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
@@ -384,7 +424,7 @@ def main() -> None:
     fill(RESULTS / "README.md", "bar", bar.split("\n", 1)[1])
     fill(RESULTS / "README.md", "side-by-side", side_by_side.split("\n", 1)[1])
     if args.tuning:
-        references = {task: same_start_rms(args.improved, task) for task in TASKS}  # LOS+PID does not learn
+        references = {task: same_start_rms(improved, task) for task in TASKS}  # LOS+PID does not learn
         tuning = tuning_table(args.tuning, references)
         (RESULTS / "tuning.md").write_text(tuning)
         fill(RESULTS / "README.md", "tuning", tuning)
@@ -392,7 +432,7 @@ def main() -> None:
         (RESULTS / "selection.md").write_text(selection)
         fill(RESULTS / "README.md", "selection", selection)
     if args.compare:
-        for agent, (runs, same) in same_training(args.improved, args.compare).items():
+        for agent, (runs, same) in same_training(improved, args.compare).items():
             print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
     fill(REPO / "README.md", "bar", bar.split("\n", 1)[1])
     print(plot_greedy(sweeps))
