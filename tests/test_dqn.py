@@ -382,7 +382,7 @@ def test_dqnhe_with_human_reward_weight_0_updates_exactly_as_dqne():
     losses = {}
     for kind, weight in (("dqne", 1.0), ("dqnhe", 0.0), ("dqnhe", 1.0)):
         agent = DQNAgent(agent_config(f"agent.kind={kind}", f"agent.human_reward_weight={weight}",
-                                      "agent.learning_starts=64"), state_dim=2)
+                                      "agent.learning_starts=64", "agent.n_step=1"), state_dim=2)  # DQNHE's own is 3
         rng = np.random.default_rng(3)
         for _ in range(120):
             state = rng.uniform(-1, 1, size=2)
