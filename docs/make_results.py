@@ -10,8 +10,8 @@ on it once more after it finished to add anything missing, such as LOS+PID from 
 starts). --improved and --paper also take several sources, merged run by run (a later one's run
 over an earlier's), and a source may be a results folder such as docs/results/paper, the runs it
 holds: cells whose code did not change are not run again to be tabled (`--improved
-docs/results/improved,SWEEP` with SWEEP the cells run again; `--paper docs/results/paper`). DIR holds one
-experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
+docs/results/improved,SWEEP` with SWEEP the cells run again; `--paper docs/results/paper`).
+DIR holds one experiment --out per ablation variant (names in VARIANTS, and sel4: DQNE with
 agent.policy_selection_starts=4). The improved preset selects its policy (4 starts); its runs
 also give the preset without selection (`without_selection`: the newest network's evaluations,
 which every run records; selection leaves training unchanged), reported as rows of their own.
@@ -116,12 +116,16 @@ def run_figures(rows: list[dict[str, str]]) -> dict[str, object]:
             "policy_change_last3": statistics.fmean(changes) if changes else None}
 
 
+def eval_starts_file(outs: tuple[Path, ...], task: str) -> Path | None:
+    """The first of the sweeps' LOS+PID from the evaluation starts (None: none flew it)."""
+    return next((path for out in outs if (path := out / "baseline" / f"{task}_eval_starts.json").exists()), None)
+
+
 def eval_starts_baseline(outs: tuple[Path, ...], task: str) -> dict[str, float]:
     """LOS+PID from the evaluation starts, from the first of the sweeps that flew it."""
-    for out in outs:
-        path = out / "baseline" / f"{task}_eval_starts.json"
-        if path.exists():
-            return json.loads(path.read_text())
+    path = eval_starts_file(outs, task)
+    if path is not None:
+        return json.loads(path.read_text())
     raise SystemExit(f"no {task} baseline/{task}_eval_starts.json in {', '.join(map(str, outs))}: "
                      "run `auv-sil experiment` on the sweep once more to add it")
 
@@ -411,7 +415,7 @@ def main() -> None:
         if not (out / "runs").is_dir() and not is_results_folder(out):
             parser.error(f"{out}: neither a sweep (runs/) nor a results folder (<task>/eval/)")
     for task in TASKS:
-        if not any((o / "baseline" / f"{task}_eval_starts.json").exists() for o in improved):
+        if eval_starts_file(improved, task) is None:
             parser.error(f"--improved: no baseline/{task}_eval_starts.json in any sweep of it (run `auv-sil "
                          "experiment` on the sweep once more to add LOS+PID from the evaluation starts)")
     sweeps: Sweeps = {"improved": (improved, True), NO_SELECTION: (improved, False), "paper": (paper, True)}
