@@ -274,10 +274,14 @@ class DQNAgent:
         return self.replay.add(state, action, env_reward, next_state, done, human_reward)
 
     def update_if_due(self) -> float | None:
-        """`update()` every `train_every` observed steps; call once per environment step."""
+        """`gradient_steps` x `update()` every `train_every` observed steps; call once per
+        environment step. The last step's loss, or None when none was due or data is short."""
         if self.steps % self.cfg.train_every != 0:
             return None
-        return self.update()
+        loss = None
+        for _ in range(self.cfg.gradient_steps):
+            loss = self.update()
+        return loss
 
     def update(self) -> float | None:
         """One gradient step on a replay minibatch; the loss, or None while data is short."""

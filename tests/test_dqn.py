@@ -174,6 +174,14 @@ def test_train_every_gates_update_if_due():
     assert agent.steps == 9 and agent.updates == 3
 
 
+def test_gradient_steps_gives_that_many_updates_each_time_one_is_due():
+    agent = DQNAgent(agent_config(learning_starts=0, batch_size=1, train_every=2, gradient_steps=3), state_dim=1)
+    for _ in range(6):
+        agent.observe([0.0], 0, 1.0, [0.0], True)
+        agent.update_if_due()
+    assert agent.steps == 6 and agent.updates == 9  # 3 due steps x 3 gradient steps
+
+
 def test_target_network_is_a_hard_copy_every_target_update_steps_at_tau_1():
     agent = DQNAgent(agent_config(learning_starts=8, batch_size=8, target_update_steps=3, target_tau=1.0), state_dim=2)
     rng = np.random.default_rng(0)

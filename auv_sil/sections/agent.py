@@ -14,6 +14,7 @@ by the config loader, `auv_sil.config.load_config`).
     normalise_state       false        true   (state / features.STATE_SCALE)
     policy_selection_starts 0          4      (keep the last network that loses no start)
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
+    gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
@@ -30,9 +31,9 @@ from auv_sil.config import require
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
-              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0, "n_step": 1},
+              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0, "n_step": 1, "gradient_steps": 1},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
-                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4, "n_step": 1},
+                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4, "n_step": 1, "gradient_steps": 1},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -84,7 +85,11 @@ class AgentConfig:
     learning_starts: int = 200
     """No gradient step until the buffer holds this many transitions (and at least batch_size)."""
     train_every: int = 1
-    """One gradient step every this many environment steps."""
+    """Updates are due every this many environment steps."""
+    gradient_steps: int | None = None
+    """Gradient steps each time an update is due, each on its own minibatch (SB3's
+    `gradient_steps`): the replay ratio, gradient steps per environment step, is
+    gradient_steps / train_every. None: from the preset."""
     target_update_steps: int | None = None
     """Update the target network every this many gradient steps; None: from the preset."""
     target_tau: float | None = None
@@ -150,6 +155,8 @@ class AgentConfig:
                 f"must be in [0, replay_capacity], got {self.learning_starts}")
         require(self.human_reward_weight >= 0, "human_reward_weight", f"must be >= 0, got {self.human_reward_weight}")
         require(self.train_every >= 1, "train_every", f"must be >= 1, got {self.train_every}")
+        require(self.gradient_steps is None or 1 <= self.gradient_steps <= 16, "gradient_steps",
+                f"must be in [1, 16], got {self.gradient_steps}")
         require(self.target_update_steps is None or self.target_update_steps >= 1, "target_update_steps",
                 f"must be >= 1, got {self.target_update_steps}")
         require(self.target_tau is None or 0 < self.target_tau <= 1, "target_tau",
