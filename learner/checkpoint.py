@@ -13,7 +13,9 @@ zip file whose pickle holds only tensors, ints, floats, strings, None, lists and
     start_rng        the RNG of the episodes' start poses
     policy           the policy `learn --eval` flies: kept (whether policy selection kept a
                      network), episode (trained up to), network (its weights; the online network
-                     when nothing was kept)
+                     when nothing was kept), selection_mean_abs_d_m (its mean |d| from the
+                     selection starts, which agent.policy_selection_keep=best compares; None
+                     when nothing was kept or in a version 1-2 file)
 
 RNG states are numpy bit_generator states (dicts of ints). Python's `random` and torch's RNG are
 not in it: nothing the learner decides after start-up draws from them.
@@ -25,7 +27,9 @@ stored, CRCs right: truncation and flipped bits); the pickle's opcodes, read wit
 type, dtype and shape against the agent built from the config. Any failure is a CheckpointError
 naming the file and what is wrong.
 
-A version 1 file (before `policy`) reads as one whose policy is its online network.
+A version 1 file (before `policy`) reads as one whose policy is its online network; a version 2
+file (before `policy.selection_mean_abs_d_m`) as one whose kept policy's selection |d| is unknown
+(the next network that loses no selection start replaces it).
 
 Checkpoints written before this format were full pickles ("auv-sil-learner-1"). They are refused;
 `auv-sil convert-checkpoint OLD NEW` reads one, allowing only the numpy array globals such a file
@@ -55,8 +59,8 @@ from auv_sil.config import config_to_dict
 from learner.dqn import CHECKPOINT_FORMAT, DQNAgent, as_arrays, as_tensors
 
 MAGIC = "auv-sil learner checkpoint"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)  # 1: no policy (its online network is the policy)
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)  # 1: no policy (its online network is the policy); 2: no policy selection |d|
 LEGACY_FORMAT = "auv-sil-learner-1"  # the full pickles written before VERSION 1
 KINDS = ("dqne", "dqnh", "dqnhe")
 SLACK_BYTES = 16 << 20  # pickle overhead, config text and credit spans on top of the arrays
@@ -89,14 +93,17 @@ class Invalid(Exception):
 
 # ------------------------------------------------------------------------------------ writing
 def snapshot(config: Any, episode: int, agent: DQNAgent, credit: Any, start_rng: np.random.Generator,
-             policy: tuple[int, Any] | None = None) -> dict[str, Any]:
+             policy: tuple[int, Any, float | None] | None = None) -> dict[str, Any]:
     """Everything a resume needs, as plain data (numpy arrays not yet tensors). `policy`: the
-    kept policy's (episode, network), or None (the online network is the policy)."""
+    kept policy's (episode, network, mean |d| from the selection starts), or None (the online
+    network is the policy)."""
     state = agent.state_dict()
     if policy is None:
-        kept = {"kept": False, "episode": episode, "network": [p.copy() for p in state["q_network"]]}
+        kept = {"kept": False, "episode": episode, "network": [p.copy() for p in state["q_network"]],
+                "selection_mean_abs_d_m": None}
     else:
-        kept = {"kept": True, "episode": policy[0], "network": [p.copy() for layer in policy[1] for p in layer]}
+        kept = {"kept": True, "episode": policy[0], "network": [p.copy() for layer in policy[1] for p in layer],
+                "selection_mean_abs_d_m": policy[2]}
     return {"magic": MAGIC, "version": VERSION, "episode": episode, "kind": config.agent.kind,
             "config_yaml": yaml.safe_dump(config_to_dict(config), sort_keys=False),
             "agent": state, "credit": credit.state_dict(),
@@ -262,8 +269,11 @@ def _validated(path: Path, payload: Any, agent: DQNAgent, kind: str | None) -> d
                           f"{' and '.join(map(str, READABLE_VERSIONS))}")
         _check_network_fits(payload, agent)
         if payload["version"] == 1 and "policy" not in payload:  # before policy selection
-            payload = {**payload, "version": VERSION, "policy": {
+            payload = {**payload, "version": 2, "policy": {
                 "kept": False, "episode": payload.get("episode"), "network": list(_at(payload, "agent.q_network"))}}
+        if payload["version"] == 2 and isinstance(payload.get("policy"), dict):  # before policy_selection_keep
+            payload = {**payload, "version": VERSION,
+                       "policy": {**payload["policy"], "selection_mean_abs_d_m": None}}
         _check(payload, payload_spec(agent, _replay_rows(payload, agent)), "")
         if kind is not None and payload["kind"] != kind:
             raise Invalid(f"made for agent {payload['kind']}, this run is {kind}")
@@ -443,7 +453,8 @@ def payload_spec(agent: DQNAgent, replay_rows: int) -> dict[str, Any]:
         },
         "credit": {"spans": ListOf([Count(), Number(), Number()], limit=SLACK_BYTES // 32)},
         "start_rng": rng,
-        "policy": {"kept": Flag(), "episode": Count(), "network": network},
+        "policy": {"kept": Flag(), "episode": Count(), "network": network,
+                   "selection_mean_abs_d_m": Number(optional=True)},
     }
 
 

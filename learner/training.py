@@ -52,7 +52,8 @@ EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_termina
          "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps",
          "newest_mean_abs_d_m", "newest_rms_cross_track_m", "newest_terminations"]
 """eval.csv columns. The eval_ columns judge the policy: the newest network, or with
-agent.policy_selection_starts the kept one, trained up to episode `policy_episode`. The selection_
+agent.policy_selection_starts the kept one (agent.policy_selection_keep), trained up to episode
+`policy_episode`. The selection_
 columns are the newest network's episodes from the selection starts (blank without selection);
 the newest_ columns its evaluation from the same starts as eval_, when the policy is an older
 network (else blank: eval_ is the newest's): exactly what the run would report without
@@ -103,6 +104,7 @@ class Learner:
         self.params_at_last_eval: Any = None  # the network the previous evaluation judged (policy_change)
         self.policy_episode: int | None = None  # the kept policy's episode (None: the newest network)
         self.policy_params: Any = None  # its network, with policy selection
+        self.policy_selection_d: float | None = None  # its mean |d| from the selection starts (None: unknown)
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
@@ -137,7 +139,8 @@ class Learner:
         self._checkpointed = state
         checkpoints.write(self.run_dir / CHECKPOINT, checkpoints.snapshot(
             self.config, self.episode, self.agent, self.credit, self.start_rng,
-            policy=None if self.policy_episode is None else (self.policy_episode, self.policy_params)))
+            policy=None if self.policy_episode is None
+            else (self.policy_episode, self.policy_params, self.policy_selection_d)))
         log.info("checkpoint written after episode %d", self.episode)
         self.recorder.log_event(f"checkpoint after episode {self.episode}")
 
@@ -150,6 +153,7 @@ class Learner:
         policy = payload["policy"]
         if policy["kept"]:
             self.policy_episode, self.policy_params = policy["episode"], paired(policy["network"])
+            self.policy_selection_d = policy["selection_mean_abs_d_m"]
 
     # ----------------------------------------------------------------- loop
     def run(self, episodes: int) -> dict[str, Any]:
@@ -294,14 +298,19 @@ class Learner:
 
     def _select_policy(self) -> dict[str, Any]:
         """Fly the newest network greedily from the selection starts and keep it as the policy
-        if it loses none of them; the selection columns of EVALS."""
+        if it loses none of them (and, keeping the best, flies them no worse than the kept one
+        did); the selection columns of EVALS."""
         count = self.agent.cfg.policy_selection_starts
         if not count:
             return {"selection_mean_abs_d_m": "", "selection_terminations": "", "selection_steps": ""}
         poses = selection_start_poses(self.bridge.path, self.config.episode, count)
         flown = self._fly_greedy(poses, SELECTION_NOISE_SEED, self.agent.params)
-        if not lost_start(flown["terminations"], flown["mean_abs_d_m"]):
+        kept_d = self.policy_selection_d
+        no_worse = (self.agent.cfg.policy_selection_keep == "newest" or kept_d is None
+                    or flown["mean_abs_d_m"] <= kept_d)
+        if not lost_start(flown["terminations"], flown["mean_abs_d_m"]) and no_worse:
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
+            self.policy_selection_d = flown["mean_abs_d_m"]
         log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
                  flown["mean_abs_d_m"], flown["terminations"], self.policy_episode)
         return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],

@@ -333,6 +333,18 @@ def test_a_version_1_checkpoint_reads_with_its_online_network_as_the_policy(trai
     assert all(np.array_equal(a, b) for a, b in zip(payload["policy"]["network"], payload["agent"]["q_network"], strict=True))
 
 
+def test_a_version_2_checkpoint_reads_with_its_kept_policys_selection_score_unknown(trained, tmp_path):
+    run_dir, _ = trained
+    v2 = tmp_path / "v2.pt"
+
+    def as_version_2(payload: dict) -> None:  # what auv-sil wrote before policy_selection_keep
+        payload["policy"].pop("selection_mean_abs_d_m")
+        payload["version"] = 2
+    tampered(run_dir / "checkpoint.pt", v2, as_version_2)
+    payload = checkpoint.read(v2, new_agent(config_of(run_dir)))
+    assert payload["version"] == checkpoint.VERSION and payload["policy"]["selection_mean_abs_d_m"] is None
+
+
 def test_convert_checkpoint_refuses_a_hostile_old_format_file(trained, tmp_path):
     old, marker = tmp_path / "old.pt", tmp_path / "MARKER"
     CODE["old_format_tag_with_eval"](None, old, marker)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import shutil
 import json
 import math
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 import yaml
 
 from auv_sil import feedback
+from autopilot_bridge.episodes import lost_start
 from auv_sil.mav import connect, mavlink, read_messages
 from conftest import CONFIGS, Proc, free_udp_port
 
@@ -101,6 +103,23 @@ def test_policy_selection_keeps_the_newest_network_that_loses_no_selection_start
     flown = summary_of(learn(tmp_path, sim, "--eval", str(run_dir / "checkpoint.pt"), "--episodes", "1",
                              "--config", str(run_dir / "config.yaml")))
     assert flown["policy_episode"] == 1
+
+
+def test_keeping_the_best_a_passing_network_that_flies_the_selection_starts_worse_is_not_kept(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir), *SELECTION))
+    # resumed with a selection start 2 m off the path: the only action (rudder 0) stays off it, so
+    # the newest network passes but flies the selection starts with a larger mean |d|
+    off_path = ["--set", "episode.start_offset_max_m=2"]
+    for keep, policy_episode in (("best", "1"), ("newest", "2")):
+        resumed = tmp_path / keep
+        shutil.copytree(run_dir, resumed)
+        summary_of(learn(tmp_path, sim, "--episodes", "2", "--resume", str(resumed), *off_path,
+                         "--set", f"agent.policy_selection_keep={keep}"))
+        first, second = evaluations(resumed)
+        assert lost_start(second["selection_terminations"], float(second["selection_mean_abs_d_m"])) is False
+        assert float(second["selection_mean_abs_d_m"]) > float(first["selection_mean_abs_d_m"])
+        assert second["policy_episode"] == policy_episode, keep
 
 
 def test_without_policy_selection_every_evaluation_judges_the_newest_network(tmp_path, sim):

@@ -21,7 +21,8 @@ def test_improved_is_the_default_and_sees_yaw_rate_and_rudder_scaled():
     cfg = agent.cfg
     assert (cfg.loss, cfg.double_dqn, cfg.target_tau, cfg.target_update_steps, cfg.normalise_state) == \
         ("huber", True, 0.01, 1, True)
-    assert cfg.policy_selection_starts == 4  # the kept policy is the last network that lost no start
+    # the kept policy: of the networks that lost no selection start, the one that flew them best
+    assert (cfg.policy_selection_starts, cfg.policy_selection_keep) == (4, "best")
     # 10 m off, 1 rad, 0.1 rad/s, 0.35 rad all reach the network as 1
     np.testing.assert_allclose(agent.network_input([10.0, 1.0, 0.1, 0.35]), [1, 1, 1, 1], rtol=1e-6)
 

@@ -12,7 +12,8 @@ by the config loader, `auv_sil.config.load_config`).
     target_tau            1 (copy)     0.01 (Polyak)
     target_update_steps   200          1
     normalise_state       false        true   (state / features.STATE_SCALE)
-    policy_selection_starts 0          4      (keep the last network that loses no start)
+    policy_selection_starts 0          4      (the policy: a network that loses no start)
+    policy_selection_keep newest       best   (of those, the lowest mean |d| from those starts)
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
@@ -31,9 +32,11 @@ from auv_sil.config import require
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
-              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0, "n_step": 1, "gradient_steps": 1},
+              "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
+              "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
-                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4, "n_step": 1, "gradient_steps": 1},
+                 "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
+                 "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -107,6 +110,11 @@ class AgentConfig:
     with the newest network either way, exactly as without selection. 0: the policy is always the
     newest network (the paper). None: from the preset (improved 4). Only with evaluations
     (episode.eval_every > 0): a run without them has no policy but the newest network."""
+    policy_selection_keep: Literal["newest", "best"] | None = None
+    """Which network that loses no selection start becomes the policy. newest: each one, as it
+    passes. best: one that flies the selection starts with a mean |d| no higher than the kept
+    policy's did (the kept one is never flown again: the starts and noise seeds are fixed, so it
+    would fly them the same). None: from the preset (improved best)."""
     n_step: int | None = None
     """TD targets over this many transitions: r_t + gamma r_t+1 + ... + gamma^n max Q(s_t+n),
     summed at sample time from replay (learner/replay.py), cut short where an episode ends. A
