@@ -282,8 +282,33 @@ def without_selection(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     """eval.csv rows as the run would have written them without policy selection: the newest
     network's evaluation wherever the policy was an older one. Exact: selection does not change
     the training (tests/test_up.py checks it with the simulated trainer)."""
-    return [{**r, **{f"eval_{k}": r[f"newest_{k}"] for k in ("mean_abs_d_m", "rms_cross_track_m", "terminations")}}
+    return [{**r, **{f"eval_{k}": r[f"newest_{k}"] for k in NEWEST_KEYS}}
             if r.get("newest_terminations") else r for r in rows]
+
+
+def kept_by(rows: list[dict[str, str]], keep: str) -> list[dict[str, str]]:
+    """eval.csv rows of a run with policy selection as it would have written them keeping its
+    policy by another rule (agent.policy_selection_keep: newest or best), from the newest network's
+    columns of each row: its selection |d| and terminations, and its evaluation. Exact: the rule
+    leaves training unchanged, and a kept network flies the fixed evaluation starts as it did
+    when it was the newest."""
+    kept: tuple[dict[str, str], float] | None = None
+    judged = []
+    for row in without_selection(rows):
+        selection_d = float(row["selection_mean_abs_d_m"])
+        passed = not lost_start(row["selection_terminations"], selection_d)
+        if passed and (keep == "newest" or kept is None or selection_d <= kept[1]):
+            kept = ({**row, "policy_episode": row["episode"]}, selection_d)
+        policy = kept[0] if kept else {**row, "policy_episode": row["episode"]}  # none kept: the newest
+        older = policy["policy_episode"] != row["episode"]  # then the run also records the newest's evaluation
+        newest = {f"newest_{k}": row[f"eval_{k}"] if older else "" for k in NEWEST_KEYS}
+        judged.append({**row, **{k: policy[k] for k in EVAL_KEYS}, **newest})
+    return judged
+
+
+NEWEST_KEYS = ("mean_abs_d_m", "rms_cross_track_m", "terminations")
+EVAL_KEYS = tuple(f"eval_{k}" for k in NEWEST_KEYS) + ("policy_episode",)
+"""What a policy's evaluation row says of it (kept_by)."""
 
 
 def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:

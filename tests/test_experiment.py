@@ -18,7 +18,7 @@ from rerun.chunk import RrdReader
 
 from auv_sil.config import load_config
 from learner.experiment import (ABLATIONS, ablation_names, ablation_plan, config_file, episodes_to_converge,
-                                run_figures, without_selection)
+                                kept_by, run_figures, without_selection)
 
 
 def test_quick_experiment_produces_every_artefact(tmp_path):
@@ -97,6 +97,23 @@ def test_a_run_with_policy_selection_also_gives_its_figures_without_it():
     assert selected["lost_last3"] is False and selected["converged"] == 20
     assert newest["lost_last3"] is True and newest["converged"] is None  # final level (1.4 + 11) / 2 > 5 m
     assert without_selection(rows)[:2] == rows[:2]
+
+
+def test_a_run_keeping_one_rule_gives_its_evaluations_under_the_other():
+    def row(episode, policy_episode, d, selection_d, selection_terminations="path_end path_end", newest_d=""):
+        return {"episode": str(episode), "policy_episode": str(policy_episode), "eval_mean_abs_d_m": str(d),
+                "eval_rms_cross_track_m": str(d + 1), "eval_terminations": "path_end path_end",
+                "selection_mean_abs_d_m": str(selection_d), "selection_terminations": selection_terminations,
+                "newest_mean_abs_d_m": str(newest_d), "newest_rms_cross_track_m": str(newest_d + 1) if newest_d != "" else "",
+                "newest_terminations": "path_end path_end" if newest_d != "" else ""}
+    # kept by newest: episode 10 passes with a worse selection |d| than 5's and becomes the policy;
+    # 15 loses a selection start (the policy stays 10's)
+    newest = [row(5, 5, 2.0, 1.5), row(10, 10, 3.0, 2.5), row(15, 10, 3.0, 9.0, "corridor path_end", 4.0)]
+    best = kept_by(newest, "best")
+    assert [(r["policy_episode"], r["eval_mean_abs_d_m"]) for r in best] == [("5", "2.0"), ("5", "2.0"), ("5", "2.0")]
+    assert best[1]["newest_mean_abs_d_m"] == "3.0"  # the newest network's evaluation, as the run would record it
+    assert [r["eval_mean_abs_d_m"] for r in kept_by(best, "newest")] == ["2.0", "3.0", "3.0"]
+    assert kept_by(newest, "newest")[2]["eval_mean_abs_d_m"] == "3.0"
 
 
 def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_overrides(tmp_path):
