@@ -2,7 +2,7 @@
 both tasks (three agents, seeds 0-9) and the tuning ablation (DQNE, seeds 100-...).
 
     python docs/make_results.py --improved SWEEP --paper SWEEP [--tuning DIR] [--compare RESULTS]
-                                [--probe LABEL=SWEEP[,SWEEP...] ...]
+                                [--probe LABEL=SWEEP[,SWEEP...] ...] [--keep LABEL=SOURCE[,SOURCE...] ...]
     python docs/make_results.py --probe LABEL=SWEEP[,SWEEP...] ...   (the probe table alone)
 
 SWEEP is an experiment's --out (its runs/, baseline/ and summary.json: run `auv-sil experiment`
@@ -24,7 +24,8 @@ the <!-- probes --> table compare them cell by cell (without --probe: left as th
 docs/results/: <preset>/<task>/ (summary, each run's eval.csv, the experiment's figures),
 presets.md (the headline table against the issue's targets and the presets side by side),
 tuning.md (the ablation), selection.md (policy selection on the tuning seeds, the same runs with
-and without it), greedy_evaluations.png (median greedy evaluation per episode, each preset),
+and without it), keep.md (each --keep LABEL=SOURCE's runs judged by both keep rules of policy
+selection, agent.policy_selection_keep), greedy_evaluations.png (median greedy evaluation per episode, each preset),
 and the same tables between the <!-- bar -->, <!-- side-by-side -->, <!-- tuning -->,
 <!-- selection --> markers of docs/results/README.md and README.md. Everything here is read from the runs' own
 files; nothing is typed in.
@@ -46,7 +47,7 @@ sys.path.insert(0, str(REPO))
 from autopilot_bridge.episodes import lost_start  # noqa: E402
 from learner.experiment import AGENTS, read_csv  # noqa: E402
 from learner.experiment import run_figures as experiment_run_figures  # noqa: E402
-from learner.experiment import without_selection  # noqa: E402
+from learner.experiment import kept_by, without_selection  # noqa: E402
 
 RESULTS = REPO / "docs" / "results"
 NO_SELECTION = "improved without selection"  # the improved runs judged by their newest networks
@@ -135,7 +136,12 @@ def same_start_rms(outs: tuple[Path, ...], task: str) -> float:
 
 
 def group(runs: list[Run], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
-    figures = [run_figures(evaluations(r, up_to, selection)) for r in runs]
+    return group_of([evaluations(r, up_to, selection) for r in runs])
+
+
+def group_of(judged: list[list[dict[str, str]]]) -> dict[str, object]:
+    """The figures of a cell: its runs' evaluation rows, however judged."""
+    figures = [run_figures(rows) for rows in judged]
     reached = [f["converged"] for f in figures if f["converged"] is not None]
     changes = [f["policy_change_last3"] for f in figures if f["policy_change_last3"] is not None]
     return {"seeds": len(figures), "converged": len(reached),
@@ -238,6 +244,31 @@ def selection_table(tuning: Path, references: dict[str, float]) -> str:
             lines.append(f"| {task} | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | {converge_text(g)} | "
                          f"{g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | {g['lost_last3']} | "
                          f"{g['lost_after_10']} |")
+    return "\n".join(lines) + "\n"
+
+
+KEEP_RULES = (("newest", "the newest network that loses no selection start"),
+              ("best", "of those, the one with the lowest selection mean abs d"))
+
+
+def keep_table(sources: dict[str, tuple[Path, ...]], references: dict[str, float]) -> str:
+    """The keep rules of policy selection (agent.policy_selection_keep), each cell of each source
+    judged both ways from the same runs (learner.experiment.kept_by: exact)."""
+    lines = ["| runs | task (30 episodes) | agent | policy kept | seeds | converged | episodes to converge, median "
+             "[min-max] | final greedy mean abs d (m) | final greedy RMS / LOS+PID's | seeds with a lost start in "
+             "the last 3 evaluations |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for label, outs in sources.items():
+        for task in TASKS:
+            for agent in AGENTS:
+                runs = [r for r in runs_of(*outs) if r.name.startswith(f"{task}__{agent}__")]
+                if not runs:
+                    continue
+                seeds = sorted(seed_of(r) for r in runs)
+                for keep, what in KEEP_RULES:
+                    g = group_of([kept_by(read_csv(r.eval_csv), keep) for r in runs])
+                    lines.append(f"| {label} | {task} | {agent.upper()} | {what} | {seeds[0]}-{seeds[-1]} | "
+                                 f"{g['converged']}/{g['seeds']} | {converge_text(g)} | {g['final_d']:.2f} | "
+                                 f"{g['final_rms'] / references[task]:.2f} | {g['lost_last3']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -391,7 +422,17 @@ def main() -> None:
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
                         help="a setting tried on the tuning seeds and the sweeps that ran it (repeatable)")
+    parser.add_argument("--keep", action="append", default=[], metavar="LABEL=SOURCE[,SOURCE...]",
+                        help="runs with policy selection, judged by each keep rule (repeatable; with --improved)")
     args = parser.parse_args()
+    keeps: dict[str, tuple[Path, ...]] = {}
+    for keep in args.keep:
+        label, sep, outs = keep.partition("=")
+        if not sep or not outs:
+            parser.error(f"--keep {keep!r}: expected LABEL=SOURCE[,SOURCE...]")
+        keeps[label] = tuple(Path(o) for o in outs.split(","))
+    if keeps and args.improved is None:
+        parser.error("--keep needs --improved (its LOS+PID from the evaluation starts)")
     probes: dict[str, list[Path]] = {}
     for probe in args.probe:
         label, sep, outs = probe.partition("=")
@@ -435,6 +476,12 @@ def main() -> None:
         selection = selection_table(args.tuning, references)
         (RESULTS / "selection.md").write_text(selection)
         fill(RESULTS / "README.md", "selection", selection)
+    if keeps:
+        references = {task: same_start_rms(improved, task) for task in TASKS}  # LOS+PID does not learn
+        table = keep_table(keeps, references)
+        (RESULTS / "keep.md").write_text(table)
+        fill(RESULTS / "README.md", "keep", table)
+        print(table)
     if args.compare:
         for agent, (runs, same) in same_training(improved, args.compare).items():
             print(f"{agent}: {same} of {runs} runs judged without selection exactly as in {args.compare}")
