@@ -100,10 +100,20 @@ def runs_of(*outs: Path) -> list[Run]:
     return sorted(by_name.values(), key=lambda r: r.name)
 
 
-def evaluations(run: Run, up_to: int | None = None, selection: bool = True) -> list[dict[str, str]]:
-    """A run's eval.csv rows (up to an episode); selection False: as without policy selection."""
+RECORDED, BEST, WITHOUT = "recorded", "best", "without selection"
+"""How a run's evaluations are judged: as its eval.csv records them; with policy selection keeping
+the best passing network (the improved preset's rule now: learner.experiment.kept_by, exact for a
+run recorded under either rule, and its rows unchanged for one recorded under it); as without
+policy selection (the newest network's evaluations)."""
+
+
+def evaluations(run: Run, up_to: int | None = None, judge: str = RECORDED) -> list[dict[str, str]]:
+    """A run's eval.csv rows (up to an episode), judged as `judge` says."""
     rows = read_csv(run.eval_csv)
-    rows = rows if selection else without_selection(rows)
+    if judge == BEST:
+        rows = kept_by(rows, "best")
+    elif judge == WITHOUT:
+        rows = without_selection(rows)
     return [r for r in rows if up_to is None or int(r["episode"]) <= up_to]
 
 
@@ -135,8 +145,8 @@ def same_start_rms(outs: tuple[Path, ...], task: str) -> float:
     return eval_starts_baseline(outs, task)["rms_cross_track_m"]
 
 
-def group(runs: list[Run], up_to: int | None = None, selection: bool = True) -> dict[str, object]:
-    return group_of([evaluations(r, up_to, selection) for r in runs])
+def group(runs: list[Run], up_to: int | None = None, judge: str = RECORDED) -> dict[str, object]:
+    return group_of([evaluations(r, up_to, judge) for r in runs])
 
 
 def group_of(judged: list[list[dict[str, str]]]) -> dict[str, object]:
@@ -161,7 +171,7 @@ def converge_text(g: dict[str, object]) -> str:
     return f"{g['median']:g} [{low}-{high}]"
 
 
-Sweeps = dict[str, tuple[tuple[Path, ...], bool]]  # preset -> (its sources, judged with policy selection)
+Sweeps = dict[str, tuple[tuple[Path, ...], str]]  # preset -> (its sources, how its runs are judged)
 
 
 def preset_tables(sweeps: Sweeps) -> str:
@@ -169,15 +179,15 @@ def preset_tables(sweeps: Sweeps) -> str:
              "| task | agent | converged (bar) | median episodes to converge (bar) | final greedy RMS / LOS+PID's, "
              "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
              "|---|---|---|---|---|---|---|"]
-    improved = sweeps["improved"][0]
+    improved, improved_judge = sweeps["improved"]
     for task in TASKS:
         reference = same_start_rms(improved, task)
         for agent in AGENTS:
-            for label, selection in (("", True), (", without selection", False)):
+            for label, judge in (("", improved_judge), (", without selection", WITHOUT)):
                 runs = [r for r in runs_of(*improved) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
-                g = group(runs, selection=selection)
+                g = group(runs, judge=judge)
                 n_bar, median_bar, ratio_bar = TARGETS[(task, agent)]
                 ratio = g["final_rms"] / reference
                 n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
@@ -193,11 +203,11 @@ def preset_tables(sweeps: Sweeps) -> str:
     for task in TASKS:
         reference = same_start_rms(improved, task)  # LOS+PID does not depend on the agent preset
         for agent in AGENTS:
-            for preset, (out, selection) in sweeps.items():
+            for preset, (out, judge) in sweeps.items():
                 runs = [r for r in runs_of(*out) if r.name.startswith(f"{task}__{agent}__")]
                 if not runs:
                     continue
-                g = group(runs, selection=selection)
+                g = group(runs, judge=judge)
                 lines.append(f"| {task} | {agent.upper()} | {preset} | {g['converged']}/{g['seeds']} | "
                              f"{converge_text(g)} | {g['final_d']:.2f} | {g['final_rms']:.2f} | "
                              f"{g['final_rms'] / reference:.2f} | {g['lost_last3']} | "
@@ -224,7 +234,7 @@ def same_training(improved: tuple[Path, ...], earlier: Path) -> dict[str, tuple[
         twin = earlier / task / "eval" / f"{run.name}.csv"
         if twin.exists():
             runs, same = counts.get(agent, (0, 0))
-            same_rows = judged(evaluations(run, selection=False)) == judged(read_csv(twin))
+            same_rows = judged(evaluations(run, judge=WITHOUT)) == judged(read_csv(twin))
             counts[agent] = (runs + 1, same + same_rows)
     return counts
 
@@ -239,8 +249,8 @@ def selection_table(tuning: Path, references: dict[str, float]) -> str:
         runs = [r for r in runs_of(out) if r.name.startswith(f"{task}__")]
         if not runs:
             continue
-        for selection, what in ((False, "newest network (no selection)"), (True, "policy selection, 4 starts")):
-            g = group(runs, selection=selection)
+        for judge, what in ((WITHOUT, "newest network (no selection)"), (RECORDED, "policy selection, 4 starts")):
+            g = group(runs, judge=judge)
             lines.append(f"| {task} | {what} | {g['seeds']} | {g['converged']}/{g['seeds']} | {converge_text(g)} | "
                          f"{g['final_d']:.2f} | {g['final_rms'] / references[task]:.2f} | {g['lost_last3']} | "
                          f"{g['lost_after_10']} |")
@@ -337,8 +347,8 @@ def plot_greedy(sweeps: Sweeps) -> Path:
     for row, task in enumerate(TASKS):
         for col, agent in enumerate(AGENTS):
             ax = axes[row][col]
-            for preset, (out, selection) in sweeps.items():
-                curves = [evaluations(r, selection=selection) for r in runs_of(*out)
+            for preset, (out, judge) in sweeps.items():
+                curves = [evaluations(r, judge=judge) for r in runs_of(*out)
                           if r.name.startswith(f"{task}__{agent}__")]
                 if not curves:
                     continue
@@ -459,7 +469,7 @@ def main() -> None:
         if eval_starts_file(improved, task) is None:
             parser.error(f"--improved: no baseline/{task}_eval_starts.json in any sweep of it (run `auv-sil "
                          "experiment` on the sweep once more to add LOS+PID from the evaluation starts)")
-    sweeps: Sweeps = {"improved": (improved, True), NO_SELECTION: (improved, False), "paper": (paper, True)}
+    sweeps: Sweeps = {"improved": (improved, BEST), NO_SELECTION: (improved, WITHOUT), "paper": (paper, RECORDED)}
     for preset in ("improved", "paper"):
         if [o.resolve() for o in sweeps[preset][0]] != [RESULTS / preset]:  # that alone is what would be written
             copy_sweep(sweeps[preset][0], preset)
