@@ -274,12 +274,33 @@ def keep_table(sources: dict[str, tuple[Path, ...]], references: dict[str, float
                 if not runs:
                     continue
                 seeds = sorted(seed_of(r) for r in runs)
+                check_keep_rule(label, runs)
                 for keep, what in KEEP_RULES:
                     g = group_of([kept_by(read_csv(r.eval_csv), keep) for r in runs])
                     lines.append(f"| {label} | {task} | {agent.upper()} | {what} | {seeds[0]}-{seeds[-1]} | "
                                  f"{g['converged']}/{g['seeds']} | {converge_text(g)} | {g['final_d']:.2f} | "
                                  f"{g['final_rms'] / references[task]:.2f} | {g['lost_last3']} |")
     return "\n".join(lines) + "\n"
+
+
+def check_keep_rule(label: str, runs: list[Run]) -> None:
+    """Print whether each run (of a sweep: its config.yaml says the rule it ran with; without the
+    key, before the rule existed: newest), judged by its own rule, gives its eval.csv back."""
+    import yaml
+    judged_columns = ("episode", *EVAL_COLUMNS[1:], "policy_episode", "newest_mean_abs_d_m",
+                      "newest_rms_cross_track_m", "newest_terminations")
+    same = checked = 0
+    for run in runs:
+        config = run.eval_csv.parent / "config.yaml"
+        if not config.exists():
+            continue
+        rule = yaml.safe_load(config.read_text())["agent"].get("policy_selection_keep") or "newest"
+        rows = read_csv(run.eval_csv)
+        checked += 1
+        same += [[r[c] for c in judged_columns] for r in kept_by(rows, rule)] == [[r[c] for c in judged_columns] for r in rows]
+    if checked:
+        print(f"{label}, {runs[0].name.rsplit('__', 1)[0]}: {same} of {checked} runs judged by the keep rule "
+              "they ran with give their eval.csv back")
 
 
 def seed_of(run: Run) -> int:
