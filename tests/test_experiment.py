@@ -21,6 +21,7 @@ from learner.experiment import (ABLATIONS, ablation_names, ablation_plan, config
                                 kept_by, run_figures, without_selection)
 
 
+@pytest.mark.timeout(1200)  # the subprocess's own limit: 6 lockstep runs take ~3 min alone, more on shared cores
 def test_quick_experiment_produces_every_artefact(tmp_path):
     out = tmp_path / "exp"
     done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out),
