@@ -79,6 +79,16 @@ def lost_start(terminations: str, mean_abs_d_m: float) -> bool:
     return any(t != "path_end" for t in terminations.split()) or mean_abs_d_m > LOST_MEAN_ABS_D_M
 
 
+def becomes_policy(terminations: str, mean_abs_d_m: float, kept_mean_abs_d_m: float | None, keep: str) -> bool:
+    """Policy selection (agent.policy_selection_keep): whether a network that flew the selection
+    starts so becomes the policy over the kept one, which flew them with kept_mean_abs_d_m (None:
+    none kept, or its score unknown). It must lose none of them; keeping the best, it must also
+    fly them no worse. The learner decides with this, and learner.experiment.kept_by re-judges
+    a run's evaluations with it."""
+    no_worse = keep == "newest" or kept_mean_abs_d_m is None or mean_abs_d_m <= kept_mean_abs_d_m
+    return no_worse and not lost_start(terminations, mean_abs_d_m)
+
+
 def fly_episode(bridge, policy: Callable[[Any], float], pose: StartPose, cfg: EpisodeConfig,
                 noise_seed: int = 0) -> dict[str, Any]:
     """One episode under a fixed policy (obs -> rudder rad), no learning: the evaluation metrics

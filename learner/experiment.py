@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from autopilot_bridge.episodes import LOST_MEAN_ABS_D_M, lost_start
+from autopilot_bridge.episodes import LOST_MEAN_ABS_D_M, becomes_policy, lost_start
 
 log = logging.getLogger("learner.experiment")
 
@@ -278,6 +278,11 @@ def job_evaluations(plan: Plan, job: Job) -> tuple[list[tuple[int, float]], list
             [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""])
 
 
+NEWEST_KEYS = ("mean_abs_d_m", "rms_cross_track_m", "terminations")
+EVAL_KEYS = tuple(f"eval_{k}" for k in NEWEST_KEYS) + ("policy_episode",)
+"""What a policy's evaluation row says of it (kept_by)."""
+
+
 def without_selection(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     """eval.csv rows as the run would have written them without policy selection: the newest
     network's evaluation wherever the policy was an older one. Exact: selection does not change
@@ -296,19 +301,13 @@ def kept_by(rows: list[dict[str, str]], keep: str) -> list[dict[str, str]]:
     judged = []
     for row in without_selection(rows):
         selection_d = float(row["selection_mean_abs_d_m"])
-        passed = not lost_start(row["selection_terminations"], selection_d)
-        if passed and (keep == "newest" or kept is None or selection_d <= kept[1]):
+        if becomes_policy(row["selection_terminations"], selection_d, kept[1] if kept else None, keep):
             kept = ({**row, "policy_episode": row["episode"]}, selection_d)
         policy = kept[0] if kept else {**row, "policy_episode": row["episode"]}  # none kept: the newest
         older = policy["policy_episode"] != row["episode"]  # then the run also records the newest's evaluation
         newest = {f"newest_{k}": row[f"eval_{k}"] if older else "" for k in NEWEST_KEYS}
         judged.append({**row, **{k: policy[k] for k in EVAL_KEYS}, **newest})
     return judged
-
-
-NEWEST_KEYS = ("mean_abs_d_m", "rms_cross_track_m", "terminations")
-EVAL_KEYS = tuple(f"eval_{k}" for k in NEWEST_KEYS) + ("policy_episode",)
-"""What a policy's evaluation row says of it (kept_by)."""
 
 
 def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:

@@ -33,8 +33,8 @@ from autopilot_bridge.bridge import Bridge
 from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
-from autopilot_bridge.episodes import (EVAL_NOISE_SEED, SELECTION_NOISE_SEED, fixed_start_poses, fly_episode,
-                                       lost_start, selection_start_poses, start_pose, termination)
+from autopilot_bridge.episodes import (EVAL_NOISE_SEED, SELECTION_NOISE_SEED, becomes_policy, fixed_start_poses,
+                                       fly_episode, selection_start_poses, start_pose, termination)
 from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
@@ -305,10 +305,8 @@ class Learner:
             return {"selection_mean_abs_d_m": "", "selection_terminations": "", "selection_steps": ""}
         poses = selection_start_poses(self.bridge.path, self.config.episode, count)
         flown = self._fly_greedy(poses, SELECTION_NOISE_SEED, self.agent.params)
-        kept_d = self.policy_selection_d
-        no_worse = (self.agent.cfg.policy_selection_keep == "newest" or kept_d is None
-                    or flown["mean_abs_d_m"] <= kept_d)
-        if not lost_start(flown["terminations"], flown["mean_abs_d_m"]) and no_worse:
+        if becomes_policy(flown["terminations"], flown["mean_abs_d_m"], self.policy_selection_d,
+                          self.agent.cfg.policy_selection_keep):
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
             self.policy_selection_d = flown["mean_abs_d_m"]
         log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
