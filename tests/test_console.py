@@ -99,11 +99,15 @@ def test_lockstep_presses_credited_pause_takes_no_step_and_ctrl_c_stops_everythi
         paused_at = step_on_screen(term)
         first = term.text()
         time.sleep(1.5)
+        # The link line's "heard ... s ago" cycles with the learner's 1 Hz heartbeat, so a later
+        # screen can match the first again: the redraw is judged when it is seen, not after.
         deadline = time.monotonic() + 15  # a redraw can wait on shared cores; the step never moves
-        while term.text() == first and time.monotonic() < deadline:
+        redrawn = False
+        while not redrawn and time.monotonic() < deadline:
+            redrawn = term.text() != first
             time.sleep(0.1)
         assert step_on_screen(term) == paused_at  # lockstep: not one step while paused
-        assert term.text() != first  # ... and the screen goes on updating (the link line)
+        assert redrawn  # ... and the screen goes on updating (the link line)
         term.keys("b")  # nothing is learned: the press is not sent
         term.wait(r"presses are not sent")
 
