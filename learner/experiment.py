@@ -95,7 +95,10 @@ def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
         return json.loads(done.read_text())
     resume = (run_dir / "checkpoint.pt").exists()
     started = time.monotonic()
-    proc = subprocess.run(job_command(job, run_dir, eval_every, resume), capture_output=True, text=True)
+    from auv_sil.launcher import child_env  # the run's `up` dies with this sweep (SIGTERM: it checkpoints)
+
+    proc = subprocess.run(job_command(job, run_dir, eval_every, resume), capture_output=True, text=True,
+                          env=child_env())
     if proc.returncode != 0:
         raise RuntimeError(f"{job.name}: auv-sil up exited {proc.returncode}:\n{proc.stderr[-2000:]}")
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -130,18 +133,18 @@ def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...]
     if path.exists():
         return json.loads(path.read_text())
     path.parent.mkdir(parents=True, exist_ok=True)
-    from auv_sil.launcher import free_udp_port
+    from auv_sil.launcher import child_env, free_udp_port
 
     port = free_udp_port()
     sets = [arg for o in overrides for arg in ("--set", o)]
     sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(config_file(task)),
                             "--lockstep", "--out", f"udpout:127.0.0.1:{port}", "--tlog", "", *sets],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
     try:
         proc = subprocess.run([sys.executable, "-m", "auv_sil", "follow", "--config", str(config_file(task)),
                                "--master", f"udpin:127.0.0.1:{port}", "--episodes", str(episodes), *sets,
                                *(["--eval-starts"] if eval_starts else [])],
-                              capture_output=True, text=True, timeout=3600)
+                              capture_output=True, text=True, timeout=3600, env=child_env())
     finally:
         sim.send_signal(2)
         sim.wait(30)

@@ -132,6 +132,59 @@ def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_ov
     assert json.loads(done.stdout.strip().splitlines()[-1])["overrides"] == ["agent.human_credit=window"]
 
 
+def descendants(pid: int) -> list[int]:
+    """Every live process under `pid` (children, their children, ...), from /proc."""
+    parent_of = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if fields[0] != "Z":
+                parent_of[int(entry)] = int(fields[1])
+    found, frontier = [], [pid]
+    while frontier:
+        below = [p for p, parent in parent_of.items() if parent in frontier]
+        found += below
+        frontier = below
+    return found
+
+
+def command_of(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline") as f:
+            return f.read().replace("\0", " ")
+    except OSError:
+        return ""
+
+
+def test_a_killed_sweep_leaves_no_process_of_its_runs_or_its_baseline_behind(tmp_path):
+    # the run (up, its sim and learner), then the LOS+PID baseline (a sim and `follow`): SIGKILL
+    # the sweep while the baseline flies, and nothing it started may be left
+    sweep = subprocess.Popen([sys.executable, "-m", "auv_sil", "experiment", "--tasks", "line", "--agents", "dqne",
+                              "--seeds", "1", "--episodes-line", "1", "--out", str(tmp_path / "sweep")],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        seen: dict[int, str] = {}
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and sweep.poll() is None and " follow " not in " ".join(seen.values()):
+            seen.update({p: command_of(p) for p in descendants(sweep.pid) if p not in seen})
+            time.sleep(0.1)
+        started = " ".join(seen.values())
+        assert " up " in started and " follow " in started and sweep.poll() is None, started
+        sweep.kill()  # SIGKILL: the sweep cannot stop anything itself
+        sweep.wait(10)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(os.path.exists(f"/proc/{p}") for p in seen):
+            time.sleep(0.2)
+        assert [command_of(p) for p in seen if os.path.exists(f"/proc/{p}")] == []
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+
+
 def test_experiment_refuses_a_wrong_override_before_any_run_starts(tmp_path):
     done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--set", "agent.human_credit=windo",
                            "--out", str(tmp_path / "x")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
