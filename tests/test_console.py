@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import signal
 import subprocess
@@ -26,24 +25,10 @@ from conftest import CONFIGS, free_udp_port
 from ground_station.describe import describe
 from ground_station.picture import picture
 from ground_station.status import Status
+from processes import children
 from terminal import Terminal
 
 STEP = r"step\s+(\d+)\s+vehicle time\s+([\d.]+) s"
-
-
-def children(pid: int) -> list[int]:
-    """The pids whose parent is `pid` (from /proc)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                found.append(int(entry))
-    return found
 
 
 def alive(pid: int) -> bool:

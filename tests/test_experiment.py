@@ -19,6 +19,7 @@ from rerun.chunk import RrdReader
 from auv_sil.config import load_config
 from learner.experiment import (ABLATIONS, ablation_names, ablation_plan, config_file, episodes_to_converge,
                                 kept_by, run_figures, without_selection)
+from processes import command_of, descendants
 
 
 @pytest.mark.timeout(1200)  # the subprocess's own limit: 6 lockstep runs take ~3 min alone, more on shared cores
@@ -130,34 +131,6 @@ def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_ov
         assert f"speed: {level}" in config and "human_credit: window" in config
     assert (out / "ablation_current.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(done.stdout.strip().splitlines()[-1])["overrides"] == ["agent.human_credit=window"]
-
-
-def descendants(pid: int) -> list[int]:
-    """Every live process under `pid` (children, their children, ...), from /proc."""
-    parent_of = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if fields[0] != "Z":
-                parent_of[int(entry)] = int(fields[1])
-    found, frontier = [], [pid]
-    while frontier:
-        below = [p for p, parent in parent_of.items() if parent in frontier]
-        found += below
-        frontier = below
-    return found
-
-
-def command_of(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline") as f:
-            return f.read().replace("\0", " ")
-    except OSError:
-        return ""
 
 
 def test_a_killed_sweep_leaves_no_process_of_its_runs_or_its_baseline_behind(tmp_path):
