@@ -15,6 +15,7 @@ by the config loader, `auv_sil.config.load_config`).
     policy_selection_starts 0          4      (the policy: a network that loses no start)
     policy_selection_keep newest       best   (of those, the lowest mean |d| from those starts)
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
+    epsilon_decay_episodes 20          20     (DQNHE 5, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
@@ -33,19 +34,23 @@ from auv_sil.config import require
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
-              "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1},
+              "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
+              "epsilon_decay_episodes": 20},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
-                 "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1},
+                 "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
+                 "epsilon_decay_episodes": 20},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
-    "improved": {"dqnhe": {"n_step": 3}},
+    "improved": {"dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
-agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse; docs/results)."""
+agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse; with them, DQNHE
+explores over 5 episodes, not 20: the trainer's verdicts, three steps deep, steer it sooner than
+random rudder does; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -124,10 +129,11 @@ class AgentConfig:
     """Exploration rate in episode 0."""
     epsilon_end: float = 0.05
     """Exploration rate from episode `epsilon_decay_episodes` on."""
-    epsilon_decay_episodes: int = 20
+    epsilon_decay_episodes: int | None = None
     """Linear decay from start to end over this many episodes (0: epsilon_end throughout).
     Episode-based, not step-based: random rudder ends episodes early, so a step count would
-    reach the floor late and unevenly (REFERENCE.md)."""
+    reach the floor late and unevenly (REFERENCE.md). None: from the preset (20; improved
+    DQNHE 5)."""
     seed: int = 0
     """Seed of network initialisation, exploration and replay sampling."""
 
@@ -174,7 +180,8 @@ class AgentConfig:
         require(self.policy_selection_starts is None or 0 <= self.policy_selection_starts <= 16,
                 "policy_selection_starts", "must be in [0, 16]")
         require(self.n_step is None or 1 <= self.n_step <= 50, "n_step", f"must be in [1, 50], got {self.n_step}")
-        require(self.epsilon_decay_episodes >= 0, "epsilon_decay_episodes", "must be >= 0")
+        require(self.epsilon_decay_episodes is None or self.epsilon_decay_episodes >= 0,
+                "epsilon_decay_episodes", f"must be >= 0, got {self.epsilon_decay_episodes}")
         require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
         window = self.human_delay_window_s
