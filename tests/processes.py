@@ -5,18 +5,29 @@ from __future__ import annotations
 import os
 
 
+def state_and_parent(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of `pid` from /proc/<pid>/stat (state "Z": a zombie); None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    except OSError:
+        return None
+    return fields[0], int(fields[1])
+
+
 def process_table() -> dict[int, tuple[str, int]]:
-    """pid -> (state, parent pid) of every process now (state "Z": a zombie)."""
+    """pid -> (state, parent pid) of every process now."""
     table = {}
     for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            table[int(entry)] = (fields[0], int(fields[1]))
+        if entry.isdigit() and (stat := state_and_parent(int(entry))) is not None:
+            table[int(entry)] = stat
     return table
+
+
+def alive(pid: int) -> bool:
+    """`pid` exists and is not a zombie."""
+    stat = state_and_parent(pid)
+    return stat is not None and stat[0] != "Z"
 
 
 def children(pid: int) -> list[int]:

@@ -25,18 +25,10 @@ from conftest import CONFIGS, free_udp_port
 from ground_station.describe import describe
 from ground_station.picture import picture
 from ground_station.status import Status
-from processes import children
+from processes import alive, children
 from terminal import Terminal
 
 STEP = r"step\s+(\d+)\s+vehicle time\s+([\d.]+) s"
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def wait_gone(pids: list[int], timeout: float = 30.0) -> list[int]:
