@@ -15,7 +15,7 @@ by the config loader, `auv_sil.config.load_config`).
     policy_selection_starts 0          4      (the policy: a network that loses no start)
     policy_selection_keep newest       best   (of those, the lowest mean |d| from those starts)
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
-    epsilon_decay_episodes 20          20     (DQNHE 5, KIND_PRESETS)
+    epsilon_decay_episodes 20          20     (DQNH and DQNHE 5, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
@@ -45,12 +45,13 @@ PRESETS: dict[str, dict[str, object]] = {
 
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
-    "improved": {"dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
+    "improved": {"dqnh": {"epsilon_decay_episodes": 5},
+                 "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
-agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse; with them, DQNHE
-explores over 5 episodes, not 20: the trainer's verdicts, three steps deep, steer it sooner than
-random rudder does; docs/results)."""
+agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
+learn from the trainer explore over 5 episodes, not 20: the trainer's verdicts steer them sooner
+than random rudder does (DQNE keeps 20: within its bar, not tried with 5; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
