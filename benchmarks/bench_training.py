@@ -13,10 +13,10 @@ subprocess (tlog off in the simulator), on configs/line.yaml, with the same lear
 
 Matched: Q-network MLP (64, 64) ReLU, Adam lr 1e-3, gamma 0.95, batch 64, one gradient step per
 env step (SB3 train_freq=1, gradient_steps=1), learning_starts 200, target copy every 200
-updates, buffer 100k, torch.set_num_threads(1) on both sides (DQNAgent sets it; two torch
-threads on a busy 2-core box made SB3 ~15x slower, which would flatter us). Not matched, by
-design (each side as its users run it): ours uses the config's `agent.preset` (default
-`improved`: Double DQN + Huber + grad clip 10; SB3 is plain DQN + Huber + clip 10, so ours does
+updates, buffer 100k, torch.set_num_threads(1) for SB3 (ours updates in numpy; torch only draws
+its first weights; two torch threads on a busy 2-core box made SB3 ~15x slower, which would
+flatter us). Not matched, by design (each side as its users run it): ours uses the config's
+`agent.preset` (default `improved`: Double DQN + Huber + grad clip 10; SB3 is plain DQN + Huber + clip 10, so ours does
 one more forward pass per update), acts with a numpy copy of the weights, and decays epsilon
 per episode; SB3 decays epsilon linearly over the budget (exploration_fraction 1.0).
 
@@ -227,7 +227,7 @@ def worker_sb3(steps: int, seed: int, overrides: list[str], profile: str | None,
 
     from learner.gym_env import AuvPathFollowingEnv
 
-    torch.set_num_threads(1)  # as DQNAgent does
+    torch.set_num_threads(1)  # two torch threads on a busy 2-core box crawl
     env = AuvPathFollowingEnv(str(CONFIG), overrides=base_overrides(seed) + overrides)
     pin(pinned, env.sim_pid)
     marks: dict[str, float] = {}

@@ -1,1 +1,3 @@
 """learner"""
+
+import auv_sil  # noqa: F401  (first: it pins numpy's BLAS kernel before numpy loads; auv_sil.numerics)

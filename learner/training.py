@@ -26,7 +26,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from auv_sil import feedback
+from auv_sil import feedback, numerics
 from auv_sil.config import ConfigError, dump_config
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
@@ -218,6 +218,7 @@ class Learner:
             "station_losses": self.station.station_losses if self.station else 0,
             "station_reconnects": self.station.reconnects if self.station else 0,
             "estimator": self.bridge.estimator_summary(),
+            "blas_core": numerics.blas_core(),  # runs repeat bit for bit on the same kernel
             "wall_time_s": round(time.monotonic() - started, 2),
         }
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import shutil
 import signal
 import socket
@@ -16,10 +17,13 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from auv_sil import numerics  # noqa: E402
 from auv_sil.mav import mavlink, mavutil  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
+AVX2_HOST = platform.machine() == "x86_64" and {"avx2", "fma"} <= numerics.cpu_flags()
+"""Where auv_sil.numerics pins numpy's BLAS kernel (OpenBLAS's Haswell kernels)."""
 
 
 def free_udp_port() -> int:

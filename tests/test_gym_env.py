@@ -86,7 +86,7 @@ def test_stable_baselines3_dqn_trains_on_it():
     import torch
     from stable_baselines3 import DQN
 
-    torch.set_num_threads(1)  # as the learner does; two threads on a busy 2-core machine crawl
+    torch.set_num_threads(1)  # two torch threads on a busy 2-core machine crawl
     e = AuvPathFollowingEnv(LINE, overrides=["path.length_m=30"])
     try:
         model = DQN("MlpPolicy", e, policy_kwargs={"net_arch": [64, 64]}, batch_size=64, train_freq=1,

@@ -9,7 +9,8 @@ import sys
 
 from rerun.chunk import RrdReader
 
-from conftest import CONFIGS
+from auv_sil import numerics
+from conftest import AVX2_HOST, CONFIGS
 
 
 def up(tmp_path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -26,6 +27,8 @@ def test_up_trains_dqnhe_with_the_simulated_trainer_over_three_processes(tmp_pat
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["command"] == "up" and summary["learner"]["episodes_done"] == 2
     assert summary["learner"]["verdicts_missed"] == 0
+    if AVX2_HOST:  # the kernel the run's numbers depend on, recorded with them
+        assert summary["learner"]["blas_core"] == numerics.PINNED_CORE
     station = summary["station"]
     assert station["credited"] > 0 and station["lost"] == 0
     assert summary["sim"]["counters"]["reset"] == 2
