@@ -3,8 +3,8 @@
 numpy's OpenBLAS picks its matrix kernels by the CPU it finds (Haswell's on AVX2, SkylakeX's on
 AVX-512, ...), and the kernels add up a dot product in different orders. The last bits of the
 DQN's matrix products then differ, and a learning run, which amplifies them over thousands of
-updates, parts from the same run on another host (docs/results, "Runs that did not repeat in a
-new install": line DQNE seed 0's first evaluation is 2.1987 m with the Haswell kernel, 1.6917 m
+updates, parts from the same run on another host (docs/results, "Runs that did not repeat on
+another host": line DQNE seed 0's first evaluation is 2.1987 m with the Haswell kernel, 1.6917 m
 with Sandybridge's). OpenBLAS reads OPENBLAS_CORETYPE once, when numpy loads it, so `pin` runs
 before anything of the stack imports numpy: on the first import of `auv_sil`, which every
 package of the stack imports first. A value the user set wins.
@@ -17,7 +17,7 @@ import os
 import platform
 
 PINNED_CORE = "Haswell"
-"""OpenBLAS's AVX2 + FMA kernels (x86-64-v3): what every x86-64 host of the last decade runs."""
+"""OpenBLAS's AVX2 + FMA kernels (x86-64-v3): every host with AVX2 and FMA runs them."""
 
 _CORENAME_FUNCTIONS = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename",
                        "openblas_get_corename64_", "openblas_get_corename")
@@ -35,11 +35,14 @@ def cpu_flags(cpuinfo: str = "/proc/cpuinfo") -> set[str]:
     return set()
 
 
+def pinnable(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether this host runs PINNED_CORE: x86-64 with AVX2 and FMA."""
+    return platform.machine() == "x86_64" and {"avx2", "fma"} <= cpu_flags(cpuinfo)
+
+
 def pin(environ: dict[str, str] | os._Environ = os.environ, cpuinfo: str = "/proc/cpuinfo") -> None:
-    """Set OPENBLAS_CORETYPE to PINNED_CORE on an x86-64 host with AVX2 and FMA, unless set."""
-    if "OPENBLAS_CORETYPE" in environ or platform.machine() != "x86_64":
-        return
-    if {"avx2", "fma"} <= cpu_flags(cpuinfo):
+    """Set OPENBLAS_CORETYPE to PINNED_CORE on a host that runs it, unless already set."""
+    if "OPENBLAS_CORETYPE" not in environ and pinnable(cpuinfo):
         environ["OPENBLAS_CORETYPE"] = PINNED_CORE
 
 

@@ -16,9 +16,9 @@ env step (SB3 train_freq=1, gradient_steps=1), learning_starts 200, target copy 
 updates, buffer 100k, torch.set_num_threads(1) for SB3 (ours updates in numpy; torch only draws
 its first weights; two torch threads on a busy 2-core box made SB3 ~15x slower, which would
 flatter us). Not matched, by design (each side as its users run it): ours uses the config's
-`agent.preset` (default `improved`: Double DQN + Huber + grad clip 10; SB3 is plain DQN + Huber + clip 10, so ours does
-one more forward pass per update), acts with a numpy copy of the weights, and decays epsilon
-per episode; SB3 decays epsilon linearly over the budget (exploration_fraction 1.0).
+`agent.preset` (default `improved`: Double DQN + Huber + grad clip 10; SB3 is plain DQN + Huber
++ clip 10, so ours does one more forward pass per update), acts with a numpy copy of the
+weights, and decays epsilon per episode; SB3 decays epsilon linearly over the budget (exploration_fraction 1.0).
 
 Figures (medians over --repeats; the rows alternate within a repeat, each in a fresh worker
 process with its own simulator): env steps/s over the whole budget (`steps_per_s`) and over the

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import shutil
 import signal
 import socket
@@ -22,7 +21,7 @@ from auv_sil.mav import mavlink, mavutil  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
-AVX2_HOST = platform.machine() == "x86_64" and {"avx2", "fma"} <= numerics.cpu_flags()
+AVX2_HOST = numerics.pinnable()
 """Where auv_sil.numerics pins numpy's BLAS kernel (OpenBLAS's Haswell kernels)."""
 
 
