@@ -289,7 +289,8 @@ class DQNAgent:
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
         batch = self.replay.sample(cfg.batch_size, self.reward_source, cfg.human_reward_weight,
-                                   cfg.n_step, cfg.gamma)
+                                   cfg.n_step, cfg.gamma,
+                                   judged_only=cfg.learn_from_judged_only and self.reward_source == "human")
 
         states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array

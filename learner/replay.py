@@ -2,7 +2,9 @@
 
 Human reward arrives late (the trainer reacts, the key press crosses the link), so it is not
 frozen into a transition when the transition is stored: `add_human_reward` patches it in
-afterwards, and `sample` sums the columns the agent learns from at sample time.
+afterwards, and `sample` sums the columns the agent learns from at sample time. The buffer also
+remembers which transitions a verdict reached (`judged`): a step the trainer said nothing about
+is not a verdict of 0, and `sample(judged_only=True)` draws only from the judged ones.
 
 Every transition gets a `transition_id` that keeps increasing when the ring buffer wraps, so a
 patch aimed at a transition that has since been overwritten is detected and refused.
@@ -44,6 +46,7 @@ class ReplayBuffer:
         self.human_rewards = np.zeros(capacity, dtype=np.float32)
         self.next_states = np.zeros((capacity, state_dim), dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
+        self.judged = np.zeros(capacity, dtype=bool)  # a human reward reached this transition
         self.next_id = 0  # id of the next transition added; slot = id % capacity
         self.rng = np.random.default_rng(seed)
 
@@ -61,6 +64,7 @@ class ReplayBuffer:
         self.human_rewards[slot] = human_reward
         self.next_states[slot] = next_state
         self.dones[slot] = float(done)
+        self.judged[slot] = human_reward != 0.0
         transition_id = self.next_id
         self.next_id += 1
         return transition_id
@@ -74,6 +78,7 @@ class ReplayBuffer:
         if not self.contains(transition_id):
             return False
         self.human_rewards[transition_id % self.capacity] += value
+        self.judged[transition_id % self.capacity] = True
         return True
 
     def rewards_of(self, slots: np.ndarray, reward_source: RewardSource, human_weight: float = 1.0) -> np.ndarray:
@@ -88,17 +93,22 @@ class ReplayBuffer:
         raise ValueError(f"reward_source must be 'env', 'human' or 'both', got {reward_source!r}")
 
     def sample(self, batch_size: int, reward_source: RewardSource, human_weight: float = 1.0,
-               n_step: int = 1, gamma: float = 0.0) -> ReplayBatch:
+               n_step: int = 1, gamma: float = 0.0, judged_only: bool = False) -> ReplayBatch:
         """A uniform minibatch (with replacement) of stored transitions. With n_step > 1 each row
         is an n-step return from the sampled transition on: its reward and up to n - 1 following
         ones, discounted by gamma, summed at sample time (so late human reward counts), stopping
         early where the episode terminated, where the next stored transition does not start
-        where this one ended (a new episode, a pause), or at the newest transition."""
+        where this one ended (a new episode, a pause), or at the newest transition. judged_only:
+        draw only transitions a human reward reached (all of them while none has)."""
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
-        slots = self.rng.integers(0, len(self), size=batch_size)
+        judged = np.flatnonzero(self.judged[:len(self)]) if judged_only else np.empty(0, dtype=np.int64)
+        if len(judged):
+            slots = judged[self.rng.integers(0, len(judged), size=batch_size)]
+        else:
+            slots = self.rng.integers(0, len(self), size=batch_size)
         rewards = self.rewards_of(slots, reward_source, human_weight)
         # slot -> id: slots below the write position hold the newest lap of ids
         lap_start = self.next_id - self.next_id % self.capacity
@@ -147,6 +157,7 @@ class ReplayBuffer:
             "human_rewards": self.human_rewards[:n].copy(),
             "next_states": self.next_states[:n].copy(),
             "dones": self.dones[:n].copy(),
+            "judged": self.judged[:n].copy(),
             "rng_state": self.rng.bit_generator.state,
         }
 
@@ -163,4 +174,7 @@ class ReplayBuffer:
             column = getattr(self, name)
             column[:] = 0
             column[:n] = np.asarray(state[name])
+        # checkpoints from before the judged column: a verdict that summed to 0 is taken as none
+        self.judged[:] = False
+        self.judged[:n] = np.asarray(state["judged"]) if "judged" in state else self.human_rewards[:n] != 0
         self.rng.bit_generator.state = state["rng_state"]

@@ -120,7 +120,7 @@ def test_numpy_update_matches_torch_autograd_and_adam(preset):
     optimizer = torch.optim.Adam(online.parameters(), lr=cfg.learning_rate)
     batches = []
     sample = agent.replay.sample
-    agent.replay.sample = lambda *args: batches.append(sample(*args)) or batches[-1]
+    agent.replay.sample = lambda *args, **kwargs: batches.append(sample(*args, **kwargs)) or batches[-1]
     rng = np.random.default_rng(3)
     for _ in range(32):
         agent.observe(rng.normal(size=3), int(rng.integers(7)), float(rng.normal()), rng.normal(size=3),
@@ -357,7 +357,7 @@ def test_improved_preset_gives_dqnhe_three_step_targets_and_the_human_reward_age
 def test_defaults():
     cfg = load_config().agent
     assert cfg.rudder_actions_deg == (-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0)
-    assert (cfg.hidden_sizes, cfg.gamma, cfg.batch_size, cfg.train_every) == ((64, 64), 0.95, 64, 1)
+    assert (cfg.hidden_sizes, cfg.resolved().gamma, cfg.batch_size, cfg.train_every) == ((64, 64), 0.95, 64, 1)
     assert cfg.reward_source == "env"
     assert agent_config("agent.kind=dqnhe").reward_source == "both"
 

@@ -107,6 +107,26 @@ def test_state_dict_resumes_samples_exactly():
         ReplayBuffer(capacity=5, state_dim=2).load_state_dict(a.state_dict())
 
 
+def test_judged_only_draws_just_the_transitions_a_verdict_reached_and_survives_a_resume():
+    buffer = ReplayBuffer(capacity=8, state_dim=2, seed=4)
+    fill(buffer, 6)
+    assert set(buffer.sample(200, "human", judged_only=True).transition_ids) == set(range(6))  # none judged yet: all
+    buffer.add_human_reward(2, 0.8)
+    buffer.add_human_reward(4, -0.5)
+    buffer.add_human_reward(5, 0.5)
+    buffer.add_human_reward(5, -0.5)  # two verdicts that cancel are still verdicts
+    buffer.add([9, 9], 0, 0.0, [9, 9], False, human_reward=-0.8)  # id 6, judged when stored
+    batch = buffer.sample(400, "human", judged_only=True)
+    assert set(batch.transition_ids) == {2, 4, 5, 6}
+    assert set(buffer.sample(400, "human").transition_ids) == set(range(7))  # off: every transition
+    resumed = ReplayBuffer(capacity=8, state_dim=2, seed=99)
+    resumed.load_state_dict(buffer.state_dict())
+    assert set(resumed.sample(400, "human", judged_only=True).transition_ids) == {2, 4, 5, 6}
+    old = {k: v for k, v in buffer.state_dict().items() if k != "judged"}  # a checkpoint from before
+    resumed.load_state_dict(old)
+    assert set(resumed.sample(400, "human", judged_only=True).transition_ids) == {2, 4, 6}
+
+
 @settings(max_examples=60, deadline=None)
 @given(capacity=st.integers(1, 9), n=st.integers(1, 40), patch=st.integers(-3, 45))
 def test_patch_accepted_exactly_for_the_last_capacity_ids(capacity, n, patch):

@@ -35,11 +35,11 @@ PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
-              "epsilon_decay_episodes": 20},
+              "epsilon_decay_episodes": 20, "gamma": 0.95},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
-                 "epsilon_decay_episodes": 20},
+                 "epsilon_decay_episodes": 20, "gamma": 0.95},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -85,8 +85,9 @@ class AgentConfig:
     """Hidden layer widths of the Q-network MLP (ReLU)."""
     learning_rate: float = 1e-3
     """Adam step size."""
-    gamma: float = 0.95
-    """Discount factor (0.95: a ~2 s horizon at 10 Hz, as the prototype in REFERENCE.md used)."""
+    gamma: float | None = None
+    """Discount factor; None: from the preset (0.95: a ~2 s horizon at 10 Hz, as the prototype in
+    REFERENCE.md used)."""
     batch_size: int = 64
     """Transitions per gradient step."""
     replay_capacity: int = 100_000
@@ -142,6 +143,12 @@ class AgentConfig:
     """DQNHE learns from env reward + this x human reward (1: the paper's plain sum). The
     environment reward is at most 0.4 per step; one verdict is worth several steps of it."""
 
+    learn_from_judged_only: bool = False
+    """DQNH: draw minibatches only from transitions a verdict reached. A step the trainer said
+    nothing about is not a verdict of 0 (TAMER learns from the labelled steps alone); with the
+    default trainer half the steps get none. DQNHE learns from every step (its environment reward
+    is on all of them) and ignores this."""
+
     human_credit: Literal["step", "window"] = "step"
     """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
     transition whose action was executing at t_h (right when the stamp names the judged moment,
@@ -161,7 +168,7 @@ class AgentConfig:
         require(len(self.hidden_sizes) >= 1, "hidden_sizes", "must list at least one layer")
         require(all(h >= 1 for h in self.hidden_sizes), "hidden_sizes", f"widths must be >= 1, got {list(self.hidden_sizes)}")
         require(0 < self.learning_rate <= 1, "learning_rate", f"must be in (0, 1], got {self.learning_rate}")
-        require(0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
+        require(self.gamma is None or 0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
         require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
         require(self.replay_capacity >= 1, "replay_capacity", f"must be >= 1, got {self.replay_capacity}")
         require(self.batch_size <= self.replay_capacity, "batch_size",
