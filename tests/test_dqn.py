@@ -327,6 +327,28 @@ def test_checkpoint_of_another_shape_is_refused():
         DQNAgent(agent_config(), 4).load_state_dict(agent.state_dict())
 
 
+def test_dqnh_learning_from_judged_steps_only_updates_on_them_and_dqnhe_on_every_step():
+    def transitions_updated_on(kind):
+        agent = DQNAgent(agent_config(f"agent.kind={kind}", "agent.learning_starts=32", "agent.batch_size=32",
+                                      "agent.learn_from_judged_only=true"), state_dim=2)
+        rng = np.random.default_rng(5)
+        ids = [agent.observe(rng.normal(size=2), int(rng.integers(7)), 0.1, rng.normal(size=2), False)
+               for _ in range(40)]
+        for tid in ids[::4]:  # the trainer spoke on every fourth step
+            agent.replay.add_human_reward(tid, 0.8)
+        batches = []
+        sample = agent.replay.sample
+        agent.replay.sample = lambda *args, **kwargs: batches.append(sample(*args, **kwargs)) or batches[-1]
+        for _ in range(20):
+            agent.update()
+        return set(np.concatenate([b.transition_ids for b in batches]).tolist()), set(ids[::4])
+
+    updated, judged = transitions_updated_on("dqnh")
+    assert updated == judged
+    updated, judged = transitions_updated_on("dqnhe")  # its environment reward is on every step
+    assert updated > judged
+
+
 # ---- config ---------------------------------------------------------------------------------
 
 
