@@ -363,17 +363,19 @@ def test_presets_resolve_and_explicit_values_win():
     assert DQNAgent(agent_config("agent.preset=paper"), 2).cfg.loss == "mse"
 
 
-def test_improved_preset_gives_dqnhe_three_step_targets_and_the_human_reward_agents_five_episodes_of_exploration():
-    def n_step_and_floor_episode(*overrides):
+def test_improved_preset_gives_dqnhe_three_step_targets_the_human_reward_agents_five_episodes_of_exploration_and_dqnh_a_longer_horizon_on_judged_steps():
+    def per_kind(*overrides):
         agent = DQNAgent(agent_config(*overrides), 2)
         floor = next(ep for ep in range(100) if agent.epsilon_for_episode(ep) == agent.epsilon_for_episode(ep + 1))
-        return agent.cfg.n_step, floor
+        return agent.cfg.n_step, floor, agent.cfg.gamma, agent.cfg.learn_from_judged_only
 
-    by_kind = {kind: n_step_and_floor_episode(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20), "dqnh": (1, 5), "dqnhe": (3, 5)}
-    assert n_step_and_floor_episode("agent.kind=dqnhe", "agent.preset=paper") == (1, 20)
-    explicit = n_step_and_floor_episode("agent.kind=dqnhe", "agent.n_step=1", "agent.epsilon_decay_episodes=20")
-    assert explicit == (1, 20)  # explicit values win over the kind's preset
+    by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
+    assert by_kind == {"dqne": (1, 20, 0.95, False), "dqnh": (1, 5, 0.98, True), "dqnhe": (3, 5, 0.95, False)}
+    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False)
+    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False)
+    explicit = per_kind("agent.kind=dqnh", "agent.gamma=0.95", "agent.learn_from_judged_only=false",
+                        "agent.epsilon_decay_episodes=20")
+    assert explicit == (1, 20, 0.95, False)  # explicit values win over the kind's preset
 
 
 def test_defaults():

@@ -16,6 +16,8 @@ by the config loader, `auv_sil.config.load_config`).
     policy_selection_keep newest       best   (of those, the lowest mean |d| from those starts)
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
     epsilon_decay_episodes 20          20     (DQNH and DQNHE 5, KIND_PRESETS)
+    gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
+    learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
     gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
@@ -35,23 +37,28 @@ PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
-              "epsilon_decay_episodes": 20, "gamma": 0.95},
+              "epsilon_decay_episodes": 20, "gamma": 0.95,
+              "learn_from_judged_only": False},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
-                 "epsilon_decay_episodes": 20, "gamma": 0.95},
+                 "epsilon_decay_episodes": 20, "gamma": 0.95,
+                 "learn_from_judged_only": False},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
-    "improved": {"dqnh": {"epsilon_decay_episodes": 5},
+    "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
 agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
 learn from the trainer explore over 5 episodes, not 20: the trainer's verdicts steer them sooner
-than random rudder does (DQNE keeps 20: within its bar, not tried with 5; docs/results)."""
+than random rudder does (DQNE keeps 20: within its bar, not tried with 5; docs/results). DQNH,
+which has only the verdicts, looks further ahead (gamma 0.98, a ~5 s horizon: the verdict's sign
+judges the rudder's direction, and what tells a close follower from a wide one is staying on the
+path, which pays over the next seconds) and learns from the steps the trainer judged alone."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -143,11 +150,11 @@ class AgentConfig:
     """DQNHE learns from env reward + this x human reward (1: the paper's plain sum). The
     environment reward is at most 0.4 per step; one verdict is worth several steps of it."""
 
-    learn_from_judged_only: bool = False
+    learn_from_judged_only: bool | None = None
     """DQNH: draw minibatches only from transitions a verdict reached. A step the trainer said
     nothing about is not a verdict of 0 (TAMER learns from the labelled steps alone); with the
     default trainer half the steps get none. DQNHE learns from every step (its environment reward
-    is on all of them) and ignores this."""
+    is on all of them) and ignores this. None: from the preset (improved DQNH true)."""
 
     human_credit: Literal["step", "window"] = "step"
     """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
