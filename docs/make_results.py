@@ -453,6 +453,9 @@ def main() -> None:
     parser.add_argument("--compare", type=Path, help="docs/results/improved/ of an earlier sweep without selection")
     parser.add_argument("--probe", action="append", default=[], metavar="LABEL=SWEEP[,SWEEP...]",
                         help="a setting tried on the tuning seeds and the sweeps that ran it (repeatable)")
+    parser.add_argument("--probe-table", default="probes", metavar="NAME",
+                        help="where the --probe table goes: NAME.md and the <!-- NAME --> markers of the "
+                        "results page (default probes; another name keeps the probes table as it is)")
     parser.add_argument("--keep", action="append", default=[], metavar="LABEL=SOURCE[,SOURCE...]",
                         help="runs with policy selection, judged by each keep rule (repeatable; with --improved)")
     args = parser.parse_args()
@@ -476,8 +479,8 @@ def main() -> None:
         parser.error("nothing to write: give --improved and --paper, or --probe")
     if probes:
         table = probe_table(probes)
-        (RESULTS / "probes.md").write_text(table)
-        fill(RESULTS / "README.md", "probes", table)
+        (RESULTS / f"{args.probe_table}.md").write_text(table)
+        fill(RESULTS / "README.md", args.probe_table, table)
         print(table)
     if args.improved is None:
         return

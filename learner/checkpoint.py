@@ -150,7 +150,7 @@ def max_bytes(agent: DQNAgent) -> int:
     and Adam's two moments, and slack for the rest."""
     replay = agent.replay
     rows = sum(a.nbytes for a in (replay.states, replay.actions, replay.env_rewards,
-                                  replay.human_rewards, replay.next_states, replay.dones))
+                                  replay.human_rewards, replay.next_states, replay.dones, replay.judged))
     return rows + 4 * agent.flat.nbytes + SLACK_BYTES
 
 
@@ -388,6 +388,15 @@ class Tensor:
 
 
 @dataclass(frozen=True)
+class MayBeMissing:
+    """A key that checkpoints written before it existed do not have (the reader fills it in)."""
+    item: Any
+
+    def check(self, value: Any, where: str) -> None:
+        _check(value, self.item, where)
+
+
+@dataclass(frozen=True)
 class ListOf:
     """A list (or tuple) of up to `limit` items, each matching `item`."""
     item: Any
@@ -419,6 +428,8 @@ def _check(value: Any, spec: Any, where: str) -> None:
         for key, item in spec.items():
             inner = f"{where}.{key}" if where else key
             if key not in value:
+                if isinstance(item, MayBeMissing):
+                    continue
                 raise Invalid(f"{inner}: missing")
             _check(value[key], item, inner)
     elif isinstance(spec, list):
@@ -439,6 +450,8 @@ def payload_spec(agent: DQNAgent, replay_rows: int) -> dict[str, Any]:
                for name, column in (("states", replay.states), ("actions", replay.actions),
                                     ("env_rewards", replay.env_rewards), ("human_rewards", replay.human_rewards),
                                     ("next_states", replay.next_states), ("dones", replay.dones))}
+    # which transitions a verdict reached: not in checkpoints from before DQNH learned from those alone
+    columns["judged"] = MayBeMissing(Tensor(replay.judged.dtype, (replay_rows,)))
     rng = _rng_spec(agent.rng.bit_generator.state)
     return {
         "magic": Equal(MAGIC), "version": Equal(VERSION), "episode": Count(), "kind": Text(KINDS),
@@ -498,4 +511,4 @@ def _numpy_array_globals() -> list[Any]:
         from numpy._core.multiarray import _reconstruct
     except ImportError:  # numpy < 2
         from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]
-    return [_reconstruct, np.ndarray, np.dtype, *{type(np.dtype(t)) for t in (np.float32, np.float64, np.int64)}]
+    return [_reconstruct, np.ndarray, np.dtype, *{type(np.dtype(t)) for t in (np.float32, np.float64, np.int64, np.bool_)}]
