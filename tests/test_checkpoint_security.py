@@ -365,3 +365,16 @@ def _flat(payload, where=""):
     if isinstance(payload, np.ndarray):
         return [(where, payload.dtype.str, payload.shape, payload.tobytes())]
     return [(where, payload)]
+
+
+def test_a_checkpoint_written_before_the_replay_remembered_judged_steps_still_resumes(trained, tmp_path):
+    run_dir, port = trained
+    resumed = tmp_path / "run"
+    shutil.copytree(run_dir, resumed)
+    payload = torch.load(resumed / "checkpoint.pt", weights_only=True)
+    del payload["agent"]["replay"]["judged"]  # what checkpoints held until the column was added
+    torch.save(payload, resumed / "checkpoint.pt")
+    out = summary_of(learn(tmp_path, port, "--episodes", "2", "--resume", str(resumed), "--set", "episode.max_steps=5"))
+    assert out["episodes_done"] == 2
+    agent = new_agent(config_of(resumed))
+    assert "judged" in checkpoint.read(resumed / "checkpoint.pt", agent)["agent"]["replay"]  # written back with it
