@@ -193,6 +193,8 @@ class DQNAgent:
             self.input_scale = (1.0 / np.asarray(state_scale, dtype=np.float32)).astype(np.float32)
         self.n_actions = len(cfg.rudder_actions_deg)
         self.reward_source = cfg.reward_source
+        # only DQNH's reward is the verdicts alone; DQNHE's environment reward is on every step
+        self.judged_only = bool(cfg.learn_from_judged_only) and self.reward_source == "human"
 
         # independent streams for exploration and replay sampling, all from one seed
         act_seed, replay_seed = np.random.SeedSequence(cfg.seed).spawn(2)
@@ -289,8 +291,7 @@ class DQNAgent:
         if len(self.replay) < max(cfg.learning_starts, cfg.batch_size):
             return None
         batch = self.replay.sample(cfg.batch_size, self.reward_source, cfg.human_reward_weight,
-                                   cfg.n_step, cfg.gamma,
-                                   judged_only=cfg.learn_from_judged_only and self.reward_source == "human")
+                                   cfg.n_step, cfg.gamma, judged_only=self.judged_only)
 
         states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array

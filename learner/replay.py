@@ -104,9 +104,9 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty replay buffer")
         if n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step}")
-        judged = np.flatnonzero(self.judged[:len(self)]) if judged_only else np.empty(0, dtype=np.int64)
-        if len(judged):
-            slots = judged[self.rng.integers(0, len(judged), size=batch_size)]
+        pool = np.flatnonzero(self.judged[:len(self)]) if judged_only else None
+        if pool is not None and len(pool):
+            slots = pool[self.rng.integers(0, len(pool), size=batch_size)]
         else:
             slots = self.rng.integers(0, len(self), size=batch_size)
         rewards = self.rewards_of(slots, reward_source, human_weight)
