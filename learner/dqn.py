@@ -129,6 +129,15 @@ def views_of(flat: np.ndarray, shapes: list[tuple[int, ...]]) -> list[np.ndarray
     return arrays
 
 
+def _linear_schedule(start: float, end: float, episodes: int, episode: int) -> float:
+    """start at episode 0, linearly to end at episode `episodes` and after (0 episodes: end)."""
+    if episode < 0:
+        raise ValueError(f"episode must be >= 0, got {episode}")
+    if episodes == 0:
+        return end
+    return start + min(episode / episodes, 1.0) * (end - start)
+
+
 class Adam:
     """torch.optim.Adam with its defaults (betas 0.9 / 0.999, eps 1e-8, no weight decay), its
     arithmetic in the same order, updating a flat parameter vector in place."""
@@ -258,13 +267,17 @@ class DQNAgent:
 
     def epsilon_for_episode(self, episode: int) -> float:
         """Linear decay from epsilon_start (episode 0) to epsilon_end (episode >= decay)."""
-        if episode < 0:
-            raise ValueError(f"episode must be >= 0, got {episode}")
         cfg = self.cfg
-        if cfg.epsilon_decay_episodes == 0:
-            return cfg.epsilon_end
-        fraction = min(episode / cfg.epsilon_decay_episodes, 1.0)
-        return cfg.epsilon_start + fraction * (cfg.epsilon_end - cfg.epsilon_start)
+        return _linear_schedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay_episodes, episode)
+
+    def begin_episode(self, episode: int) -> None:
+        """Set the Adam step for training episode `episode` (from 0): linear from learning_rate to
+        learning_rate_end over learning_rate_decay_episodes (constant without an end). Worked out
+        from the episode alone, so a resumed run steps exactly as an unbroken one."""
+        cfg = self.cfg
+        end = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
+        self.optimizer.learning_rate = _linear_schedule(cfg.learning_rate, end, cfg.learning_rate_decay_episodes,
+                                                        episode)
 
     # ---- learning -------------------------------------------------------------------------
 

@@ -357,6 +357,7 @@ class Learner:
         obs = self.bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
         self.credit.clear()  # the clock jumps on reset: no credit across episodes
         epsilon = self.agent.epsilon_for_episode(episode - 1)
+        self.agent.begin_episode(episode - 1)
         epoch_s = self.bridge.intake.epoch_ms / 1000.0  # the recording's sim_time is the vehicle clock
         self.recorder.set_time(epoch_s + obs.time_s, self.agent.steps, episode)
         self.recorder.log_event(f"episode {episode} starts, epsilon {epsilon:.2f}")

@@ -117,7 +117,7 @@ def test_numpy_update_matches_torch_autograd_and_adam(preset):
     scale = np.array([10.0, 1.0, 0.1], dtype=np.float32)
     agent = DQNAgent(cfg, state_dim=3, state_scale=scale)
     online, target = agent.q_network, agent.target_network  # torch copies of the initial weights
-    optimizer = torch.optim.Adam(online.parameters(), lr=cfg.learning_rate)
+    optimizer = torch.optim.Adam(online.parameters(), lr=agent.cfg.learning_rate)
     batches = []
     sample = agent.replay.sample
     agent.replay.sample = lambda *args, **kwargs: batches.append(sample(*args, **kwargs)) or batches[-1]
@@ -243,6 +243,19 @@ def test_epsilon_schedule_is_linear_in_episodes():
         agent.epsilon_for_episode(-1)
 
 
+def test_adam_step_goes_linearly_to_its_end_over_the_decay_episodes():
+    agent = DQNAgent(agent_config(learning_rate=1e-3, learning_rate_end=2.5e-4, learning_rate_decay_episodes=30),
+                     state_dim=2)
+    steps = []
+    for episode in (0, 15, 30, 500):
+        agent.begin_episode(episode)
+        steps.append(agent.optimizer.learning_rate)
+    assert steps == pytest.approx([1e-3, 6.25e-4, 2.5e-4, 2.5e-4])
+    constant = DQNAgent(agent_config(learning_rate=5e-4), state_dim=2)
+    constant.begin_episode(40)
+    assert constant.optimizer.learning_rate == 5e-4  # no end: the step it started with
+
+
 def test_rudder_angle_of_each_action():
     agent = DQNAgent(agent_config("agent.rudder_actions_deg=[-15, 0, 15]"), state_dim=2)
     assert agent.n_actions == 3
@@ -363,19 +376,20 @@ def test_presets_resolve_and_explicit_values_win():
     assert DQNAgent(agent_config("agent.preset=paper"), 2).cfg.loss == "mse"
 
 
-def test_improved_preset_gives_dqnhe_three_step_targets_the_human_reward_agents_five_episodes_of_exploration_and_dqnh_a_longer_horizon_on_judged_steps():
+def test_improved_preset_gives_dqnhe_three_step_targets_the_human_reward_agents_five_episodes_of_exploration_and_dqnh_a_longer_horizon_on_judged_steps_at_half_the_step():
     def per_kind(*overrides):
         agent = DQNAgent(agent_config(*overrides), 2)
         floor = next(ep for ep in range(100) if agent.epsilon_for_episode(ep) == agent.epsilon_for_episode(ep + 1))
-        return agent.cfg.n_step, floor, agent.cfg.gamma, agent.cfg.learn_from_judged_only
+        return agent.cfg.n_step, floor, agent.cfg.gamma, agent.cfg.learn_from_judged_only, agent.optimizer.learning_rate
 
     by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20, 0.95, False), "dqnh": (1, 5, 0.98, True), "dqnhe": (3, 5, 0.95, False)}
-    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False)
-    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False)
+    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3), "dqnh": (1, 5, 0.98, True, 5e-4),
+                       "dqnhe": (3, 5, 0.95, False, 1e-3)}
+    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3)
+    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3)
     explicit = per_kind("agent.kind=dqnh", "agent.gamma=0.95", "agent.learn_from_judged_only=false",
-                        "agent.epsilon_decay_episodes=20")
-    assert explicit == (1, 20, 0.95, False)  # explicit values win over the kind's preset
+                        "agent.epsilon_decay_episodes=20", "agent.learning_rate=0.001")
+    assert explicit == (1, 20, 0.95, False, 1e-3)  # explicit values win over the kind's preset
 
 
 def test_defaults():
@@ -397,6 +411,8 @@ def test_defaults():
     ("agent.epsilon_end=1.5", "agent.epsilon_end"),
     ("agent.hidden_sizes=[64, 0]", "agent.hidden_sizes"),
     ("agent.learning_rate=0", "agent.learning_rate"),
+    ("agent.learning_rate_end=0", "agent.learning_rate_end"),
+    ("agent.learning_rate_decay_episodes=-1", "agent.learning_rate_decay_episodes"),
     ("agent.train_every=0", "agent.train_every"),
     ("agent.target_update_steps=0", "agent.target_update_steps"),
     ("agent.max_grad_norm=-1", "agent.max_grad_norm"),

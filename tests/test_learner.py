@@ -135,10 +135,14 @@ def comparable(rows: list[dict]) -> list[dict]:
 
 
 def test_resume_continues_exactly_where_the_run_stopped(tmp_path, sim):
+    # with an Adam step that shrinks per episode: the resumed run takes up the schedule where it was
+    schedule = ("--set", "agent.learning_rate_end=0.0002", "--set", "agent.learning_rate_decay_episodes=4")
     straight = tmp_path / "straight"
-    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "4", "--seed", "7", "--run-dir", str(straight)))
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "4", "--seed", "7", "--run-dir", str(straight),
+                     *schedule))
     split = tmp_path / "split"
-    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--seed", "7", "--run-dir", str(split)))
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--seed", "7", "--run-dir", str(split),
+                     *schedule))
     out = summary_of(learn(tmp_path, sim, "--episodes", "4", "--resume", str(split)))
     assert out["episodes_done"] == 4
     assert comparable(metrics(split)) == comparable(metrics(straight))

@@ -17,6 +17,7 @@ by the config loader, `auv_sil.config.load_config`).
     n_step                1            1      (one-step TD targets; DQNHE 3, KIND_PRESETS)
     epsilon_decay_episodes 20          20     (DQNH and DQNHE 5, KIND_PRESETS)
     gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
+    learning_rate         1e-3         1e-3   (DQNH 5e-4, KIND_PRESETS)
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
     gradient_steps        1            1      (gradient steps per update due)
     extended_state        false        true   (+ yaw rate, rudder angle)
@@ -37,19 +38,20 @@ PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
-              "epsilon_decay_episodes": 20, "gamma": 0.95,
+              "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
               "learn_from_judged_only": False},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
-                 "epsilon_decay_episodes": 20, "gamma": 0.95,
+                 "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
                  "learn_from_judged_only": False},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
-    "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True},
+    "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True,
+                          "learning_rate": 5e-4},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
@@ -58,7 +60,9 @@ learn from the trainer explore over 5 episodes, not 20: the trainer's verdicts s
 than random rudder does (DQNE keeps 20: within its bar, not tried with 5; docs/results). DQNH,
 which has only the verdicts, looks further ahead (gamma 0.98, a ~5 s horizon: the verdict's sign
 judges the rudder's direction, and what tells a close follower from a wide one is staying on the
-path, which pays over the next seconds) and learns from the steps the trainer judged alone."""
+path, which pays over the next seconds), learns from the steps the trainer judged alone, and
+takes half the Adam step (the verdicts are a noisy target: with half the step its greedy
+action changes on fewer states between evaluations; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -90,8 +94,14 @@ class AgentConfig:
     """The discrete action set: rudder angles, deg (positive turns to starboard)."""
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the Q-network MLP (ReLU)."""
-    learning_rate: float = 1e-3
-    """Adam step size."""
+    learning_rate: float | None = None
+    """Adam step size; None: from the preset (1e-3; improved DQNH 5e-4)."""
+    learning_rate_end: float | None = None
+    """The Adam step from episode learning_rate_decay_episodes on, reached linearly from
+    learning_rate (bigger steps while the network is far off, smaller ones once it follows);
+    None: learning_rate throughout."""
+    learning_rate_decay_episodes: int = 30
+    """Training episodes over which the Adam step goes from learning_rate to learning_rate_end."""
     gamma: float | None = None
     """Discount factor; None: from the preset (0.95: a ~2 s horizon at 10 Hz, as the prototype in
     REFERENCE.md used)."""
@@ -174,7 +184,11 @@ class AgentConfig:
         require(all(abs(a) <= 45 for a in actions), "rudder_actions_deg", f"angles must be in [-45, 45] deg, got {list(actions)}")
         require(len(self.hidden_sizes) >= 1, "hidden_sizes", "must list at least one layer")
         require(all(h >= 1 for h in self.hidden_sizes), "hidden_sizes", f"widths must be >= 1, got {list(self.hidden_sizes)}")
-        require(0 < self.learning_rate <= 1, "learning_rate", f"must be in (0, 1], got {self.learning_rate}")
+        require(self.learning_rate is None or 0 < self.learning_rate <= 1, "learning_rate", f"must be in (0, 1], got {self.learning_rate}")
+        require(self.learning_rate_end is None or 0 < self.learning_rate_end <= 1, "learning_rate_end",
+                f"must be in (0, 1], got {self.learning_rate_end}")
+        require(self.learning_rate_decay_episodes >= 0, "learning_rate_decay_episodes",
+                f"must be >= 0, got {self.learning_rate_decay_episodes}")
         require(self.gamma is None or 0 <= self.gamma < 1, "gamma", f"must be in [0, 1), got {self.gamma}")
         require(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
         require(self.replay_capacity >= 1, "replay_capacity", f"must be >= 1, got {self.replay_capacity}")
