@@ -15,6 +15,7 @@ oracle in tests/test_dqn.py, which checks the numpy update against torch's autog
 The caller (the training loop) owns the environment:
 
     agent = DQNAgent(config.agent, state_dim=2)
+    agent.begin_episode(episode)            # at each episode's start: the Adam step's schedule
     action = agent.act(state, agent.epsilon_for_episode(episode))
     ... send agent.rudder_angle_rad(action), wait for the next state and reward ...
     transition_id = agent.observe(state, action, env_reward, next_state, terminated)

@@ -98,8 +98,8 @@ class AgentConfig:
     """Adam step size; None: from the preset (1e-3; improved DQNH 5e-4)."""
     learning_rate_end: float | None = None
     """The Adam step from episode learning_rate_decay_episodes on, reached linearly from
-    learning_rate (bigger steps while the network is far off, smaller ones once it follows);
-    None: learning_rate throughout."""
+    learning_rate; None: learning_rate throughout. Tried for sinusoid DQNH (1e-3 to 2.5e-4 over 30
+    episodes) and worse than a constant step on the tuning seeds (docs/results): an ablation knob."""
     learning_rate_decay_episodes: int = 30
     """Training episodes over which the Adam step goes from learning_rate to learning_rate_end."""
     gamma: float | None = None
