@@ -376,20 +376,23 @@ def test_presets_resolve_and_explicit_values_win():
     assert DQNAgent(agent_config("agent.preset=paper"), 2).cfg.loss == "mse"
 
 
-def test_improved_preset_gives_dqnhe_three_step_targets_the_human_reward_agents_five_episodes_of_exploration_and_dqnh_a_longer_horizon_on_judged_steps_at_half_the_step():
+def test_improved_preset_gives_each_agent_kind_its_measured_settings_and_explicit_values_win():
+    """DQNHE three-step targets; both human-reward agents five episodes of exploration; DQNH a
+    longer horizon on the judged steps alone, at half the Adam step, twice per update."""
     def per_kind(*overrides):
         agent = DQNAgent(agent_config(*overrides), 2)
         floor = next(ep for ep in range(100) if agent.epsilon_for_episode(ep) == agent.epsilon_for_episode(ep + 1))
-        return agent.cfg.n_step, floor, agent.cfg.gamma, agent.cfg.learn_from_judged_only, agent.optimizer.learning_rate
+        cfg = agent.cfg
+        return cfg.n_step, floor, cfg.gamma, cfg.learn_from_judged_only, agent.optimizer.learning_rate, cfg.gradient_steps
 
     by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3), "dqnh": (1, 5, 0.98, True, 5e-4),
-                       "dqnhe": (3, 5, 0.95, False, 1e-3)}
-    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3)
-    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3)
+    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1), "dqnh": (1, 5, 0.98, True, 5e-4, 2),
+                       "dqnhe": (3, 5, 0.95, False, 1e-3, 1)}
+    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1)
+    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1)
     explicit = per_kind("agent.kind=dqnh", "agent.gamma=0.95", "agent.learn_from_judged_only=false",
-                        "agent.epsilon_decay_episodes=20", "agent.learning_rate=0.001")
-    assert explicit == (1, 20, 0.95, False, 1e-3)  # explicit values win over the kind's preset
+                        "agent.epsilon_decay_episodes=20", "agent.learning_rate=0.001", "agent.gradient_steps=1")
+    assert explicit == (1, 20, 0.95, False, 1e-3, 1)  # explicit values win over the kind's preset
 
 
 def test_defaults():

@@ -19,7 +19,7 @@ by the config loader, `auv_sil.config.load_config`).
     gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
     learning_rate         1e-3         1e-3   (DQNH 5e-4, KIND_PRESETS)
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
-    gradient_steps        1            1      (gradient steps per update due)
+    gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
@@ -51,7 +51,7 @@ PRESETS: dict[str, dict[str, object]] = {
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
     "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True,
-                          "learning_rate": 5e-4},
+                          "learning_rate": 5e-4, "gradient_steps": 2},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
@@ -62,7 +62,9 @@ which has only the verdicts, looks further ahead (gamma 0.98, a ~5 s horizon: th
 judges the rudder's direction, and what tells a close follower from a wide one is staying on the
 path, which pays over the next seconds), learns from the steps the trainer judged alone, and
 takes half the Adam step (the verdicts are a noisy target: with half the step its greedy
-action changes on fewer states between evaluations; docs/results)."""
+action changes on fewer states between evaluations) twice per step (two gradient steps per
+update: what tells 5 deg of rudder from 20 in a bend is the trainer's thin closing signal, and
+sinusoid DQNH was still learning it at the end of the budget; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -116,7 +118,7 @@ class AgentConfig:
     gradient_steps: int | None = None
     """Gradient steps each time an update is due, each on its own minibatch (SB3's
     `gradient_steps`): the replay ratio, gradient steps per environment step, is
-    gradient_steps / train_every. None: from the preset."""
+    gradient_steps / train_every. None: from the preset (1; improved DQNH 2)."""
     target_update_steps: int | None = None
     """Update the target network every this many gradient steps; None: from the preset."""
     target_tau: float | None = None
