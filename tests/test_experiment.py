@@ -70,6 +70,15 @@ def test_quick_experiment_produces_every_artefact(tmp_path):
             assert f"/{task}/trajectories/{agent}/episode_1" in entities
         assert f"/{task}/cumulative_reward/dqnhe/ci95_high" in entities
         assert f"/{task}/trajectories/path" in entities
+    # what a run's kept policy picks, read from its checkpoint (docs/policy_actions.py)
+    tool = Path(__file__).resolve().parents[1] / "docs" / "policy_actions.py"
+    shown = subprocess.run([sys.executable, str(tool), str(out / "runs" / "sinusoid__dqnh__seed0")],
+                           capture_output=True, text=True, timeout=120)
+    assert shown.returncode == 0, shown.stderr[-3000:]
+    assert shown.stdout.startswith("sinusoid__dqnh__seed0 full (+-20 deg) 0.") and "runner-up turns the same way" in shown.stdout
+    missing = subprocess.run([sys.executable, str(tool), str(out / "runs" / "no_such_run")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2 and missing.stderr.count("\n") == 1 and "no_such_run" in missing.stderr
     # a second run finds every job done and redoes nothing
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/metrics.csv")}
     again = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--out", str(out)],
