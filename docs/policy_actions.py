@@ -4,9 +4,10 @@ two gradient steps per update").
 
 For each run directory (its `config.yaml` and `checkpoint.pt`), over the last 10,000 states the
 replay holds (where the training policy went most recently): the share of states on which the
-kept policy's greedy rudder is +-20 deg, +-5 deg and 0 deg, and on which the runner-up action
-turns the same way as the chosen one, with the median gap between the two best Q-values as a
-fraction of the spread of all seven. Several runs: their shares are averaged.
+kept policy's greedy rudder is the full one (+-20 deg by default), the smallest one (+-5 deg) and
+0 deg, and on which the runner-up action turns the same way as the chosen one, with the median
+gap between the two best Q-values as a fraction of the spread of them all. Several runs: their
+shares are averaged.
 
     python docs/policy_actions.py SWEEP/runs/sinusoid__dqnh__seed*
 """
@@ -34,16 +35,17 @@ def shares(run: Path) -> dict[str, float]:
     config = load_config(run / "config.yaml")
     agent = new_agent(config)
     payload = checkpoint.read(run / "checkpoint.pt", agent)
-    policy = paired(list(payload["policy"]["network"]))
-    states = payload["agent"]["replay"]["states"][-RECENT_STATES:]
-    q = agent.q_values(states, policy)
+    agent.load_state_dict(payload["agent"])
+    policy = paired(payload["policy"]["network"])  # the kept policy, else the newest network
+    q = agent.q_values(agent.replay.recent_states(RECENT_STATES), policy)  # the replay is a ring
     rudder = np.asarray(agent.cfg.rudder_actions_deg)
+    full, small = np.abs(rudder).max(), np.abs(rudder[rudder != 0]).min()
     order = np.argsort(q, axis=1)
     best, second = rudder[order[:, -1]], rudder[order[:, -2]]
     sorted_q = np.take_along_axis(q, order, axis=1)
     spread = np.maximum(sorted_q[:, -1] - sorted_q[:, 0], 1e-12)
-    return {"full (+-20 deg)": float(np.mean(np.abs(best) == 20)),
-            "small (+-5 deg)": float(np.mean(np.abs(best) == 5)),
+    return {f"full (+-{full:g} deg)": float(np.mean(np.abs(best) == full)),
+            f"small (+-{small:g} deg)": float(np.mean(np.abs(best) == small)),
             "neutral (0 deg)": float(np.mean(best == 0)),
             "runner-up turns the same way": float(np.mean(np.sign(best) == np.sign(second))),
             "median gap / spread": float(np.median((sorted_q[:, -1] - sorted_q[:, -2]) / spread))}
