@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -264,7 +265,7 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
                                 "--lockstep", "--out", f"udpout:127.0.0.1:{learner_port}", "--tlog", ""],
                                cwd=tmp_path, stdout=sim_log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     stop = threading.Event()
-    sent, episodes_at_blast_end, kernel_drops = [0], [None], [0]
+    sent, episodes_at_blast_end, kernel_drops, drops_before = [0], [None], [None], [0]
     bad_per_datagram: list[int] = []  # bad frames in each datagram sent, by a reference parse
 
     def rows(path: Path) -> int:
@@ -272,16 +273,20 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
 
     def blast() -> None:
         fuzzer, ref = FrameFuzzer(seed=11), ReferenceConn()
+        drops_before[0] = udp_socket(learner_port).drops
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             while not stop.is_set() and sent[0] < 1000:
+                # flow control: send only while the learner's receive queue has room, so the kernel
+                # never drops a datagram however long the learner is descheduled (a loaded machine)
+                if udp_socket(learner_port).queued_bytes > QUEUE_HIGH_WATER_BYTES:
+                    time.sleep(0.001)
+                    continue
                 datagram = fuzzer.datagram()[1]
                 bad_per_datagram.append(reference_parse(ref, datagram)[1])
                 s.sendto(datagram, ("127.0.0.1", learner_port))
                 sent[0] += 1
-                time.sleep(0.0005)  # a few per step: within the socket buffer while the learner keeps up
         episodes_at_blast_end[0] = rows(tmp_path / "run" / "metrics.csv")
-        time.sleep(0.5)
-        kernel_drops[0] = udp_socket_drops(learner_port)
+        kernel_drops[0] = udp_socket(learner_port).drops - drops_before[0]
 
     thread = threading.Thread(target=blast, daemon=True)
     try:
@@ -308,22 +313,30 @@ def test_learner_process_survives_fuzz_on_its_vehicle_endpoint_and_counts_every_
     bad = sum(bad_per_datagram)
     assert sent[0] == 1000 and bad > 1000 and episodes_at_blast_end[0] < 9
     link = json.loads(err.split("link summary: ", 1)[1].splitlines()[0])
-    # every bad frame that reached the socket is counted; on a loaded machine the kernel may drop
-    # datagrams while the learner is descheduled (its socket's drop counter says how many, not
-    # which: at most the bad frames of that many of the worst datagrams are lost)
-    lost_at_most = sum(sorted(bad_per_datagram, reverse=True)[:kernel_drops[0]])
-    assert bad - lost_at_most <= link["bad_data"] <= bad, (link["bad_data"], bad, kernel_drops[0])
-    assert kernel_drops[0] < 100
+    # the flow control above kept every datagram in the kernel's queue: every bad frame sent
+    # reached the learner's socket, and each one is counted
+    assert kernel_drops[0] == 0
+    assert link["bad_data"] == bad
 
 
-def udp_socket_drops(port: int) -> int:
-    """The kernel's count of datagrams dropped at the IPv4 UDP socket bound to `port` (the last
-    column of /proc/net/udp: a full receive buffer)."""
+QUEUE_HIGH_WATER_BYTES = 32 * 1024
+"""The fuzzer waits while the learner's socket holds more than this (Linux's default receive
+buffer is 208 KiB, counted in the kernel's per-datagram allocation, a few KiB each)."""
+
+
+@dataclass
+class UdpSocketState:
+    queued_bytes: int  # the receive queue (rx_queue of /proc/net/udp)
+    drops: int  # datagrams dropped at it since it was bound: a full receive buffer
+
+
+def udp_socket(port: int) -> UdpSocketState:
+    """The kernel's view of the one IPv4 UDP socket bound to `port` (/proc/net/udp)."""
     for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
         fields = line.split()
         if int(fields[1].split(":")[1], 16) == port:
-            return int(fields[-1])
-    return 0
+            return UdpSocketState(queued_bytes=int(fields[4].split(":")[1], 16), drops=int(fields[-1]))
+    raise AssertionError(f"no UDP socket is bound to port {port}")
 
 
 # --------------------------------------------------------------------------- read_messages properties
