@@ -7,6 +7,7 @@ print a one-line JSON summary as the last line of stdout.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import logging
 import os
@@ -277,13 +278,13 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     for flag, port in (("--gcs-port", args.gcs_port), *(("--ports", p) for p in ports or ())):
         if not 1 <= port <= 65535:
             raise BadInput(f"{flag}: port {port} is out of range (1..65535)")
-    config = load_config(args.config, args.overrides + [f"agent.kind={args.agent}"])  # validate up front
+    lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
+    config = _check_up_config(args, lockstep)
     needs_terminal(args.trainer)
 
     from auv_sil.launcher import run_up as up
     from learner.training import run_name  # (torch: seconds; after the checks of what the user typed)
 
-    lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
     if firmware is not None:  # the firmware flies our REMUS: its cruise, not a fast boat's
         from dataclasses import replace
@@ -299,6 +300,16 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     return up(args.config, args.overrides, args.agent, args.trainer, args.episodes, lockstep,
               args.speed, run_dir, args.gcs_port, resume=args.resume, ports=ports,
               save=Path(args.save) if args.save else None, recording_args=recording_args, firmware=firmware)
+
+
+def _check_up_config(args: argparse.Namespace, lockstep: bool) -> Any:
+    """Each child's config, resolved here as that child will resolve it, before any starts: the
+    simulator and the station take the user's --set as given (so `--set agent.kind=foo` is wrong
+    even beside --agent), the simulator its clock too (`--speed 0` is refused, not replaced)."""
+    load_config(args.config, args.overrides + _sim_overrides(argparse.Namespace(
+        lockstep=lockstep, speed=None if lockstep else (args.speed if args.speed is not None else 1.0),
+        seed=None, tlog=None)))
+    return load_config(args.config, args.overrides + [f"agent.kind={args.agent}", f"trainer.kind={args.trainer}"])
 
 
 def _firmware(args: argparse.Namespace) -> Any:
@@ -508,25 +519,51 @@ def main(argv: list[str] | None = None) -> int:
         _check_connections(args)
         summary = args.run(args)
     except ConfigError as err:
-        print(f"auv-sil {args.command}: config error: {err}", file=sys.stderr)
+        _say(f"auv-sil {args.command}: config error: {err}", sys.stderr)
         return EXIT_BAD_INPUT
     except (BadInput, BadConnection) as err:
-        print(f"auv-sil {args.command}: {err}", file=sys.stderr)
+        _say(f"auv-sil {args.command}: {err}", sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return EXIT_RUNTIME
     except RuntimeFailure as err:  # the user can act on it: one line, and what finished before it
         if err.summary is not None:
-            print(json.dumps(err.summary), flush=True)
-        print(f"auv-sil {args.command}: {err}", file=sys.stderr)
+            _say(json.dumps(err.summary), sys.stdout)
+        _say(f"auv-sil {args.command}: {err}", sys.stderr)
         return EXIT_RUNTIME
     except Exception as err:  # a runtime failure: say what, exit 1
         logging.getLogger("auv_sil").exception("%s failed", args.command)
-        print(f"auv-sil {args.command}: failed: {err}", file=sys.stderr)
+        _say(f"auv-sil {args.command}: failed: {err}", sys.stderr)
         return EXIT_RUNTIME
     if summary is not None:
-        print(json.dumps(summary), flush=True)
+        _say(json.dumps(summary), sys.stdout)
     return EXIT_OK
+
+
+TERMINAL_GONE = (errno.EIO, errno.EPIPE)
+"""What a write to stdout/stderr fails with once the terminal closed (EIO: a hung-up pty, its
+tmux server killed) or the reader of a pipe went away (EPIPE: `auv-sil ... | head`)."""
+
+
+def _say(line: str, stream: Any) -> None:
+    """One line to stdout or stderr. If nobody can read it any more, the command still ends as it
+    would have (its exit status, its children stopped): the streams go to /dev/null, so neither
+    this line nor Python's flush at exit turns into a traceback."""
+    try:
+        print(line, file=stream, flush=True)
+    except OSError as err:
+        if err.errno not in TERMINAL_GONE:
+            raise
+        _streams_to_devnull()
+
+
+def _streams_to_devnull() -> None:
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    os.close(devnull)
+    sys.stdout = open(1, "w", closefd=False)
+    sys.stderr = open(2, "w", closefd=False)
 
 
 if __name__ == "__main__":

@@ -232,7 +232,7 @@ def start_vehicle(stack: Stack, common: list[str], rec: list[str], lockstep: boo
     child and the connection string the learner uses."""
     tlog = ["--tlog", str(stack.run_dir / "sim.tlog")]  # also where the sim's recording part goes
     if firmware is None:
-        clock = ["--lockstep"] if lockstep else ["--speed", str(speed or 1.0)]
+        clock = ["--lockstep"] if lockstep else ["--speed", str(1.0 if speed is None else speed)]
         sim = stack.start("sim", ["sim", *common, *clock, "--out", f"udpout:127.0.0.1:{learner_port}",
                                   "--out", f"udpout:127.0.0.1:{gcs_port}", *tlog, *rec])
         stack.wait_healthy(sim, "vehicle up")
@@ -244,7 +244,7 @@ def start_vehicle(stack: Stack, common: list[str], rec: list[str], lockstep: boo
     stack.wait_healthy(sim, "ArduPilot JSON physics up")
     workdir = stack.run_dir / "firmware"
     workdir.mkdir(parents=True, exist_ok=True)
-    fw = stack.start_command("firmware", firmware.command(speed or 1.0, workdir), cwd=workdir)
+    fw = stack.start_command("firmware", firmware.command(1.0 if speed is None else speed, workdir), cwd=workdir)
     stack.wait_healthy(fw, "Waiting for connection")  # it boots when the learner connects
     print(f"auv-sil up: firmware {firmware.binary} on {firmware.master} (its log: {fw.log_path})",
           file=sys.stderr, flush=True)

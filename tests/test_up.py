@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
+import os
 import subprocess
 import sys
+import termios
+import time
 
 from rerun.chunk import RrdReader
 
@@ -93,3 +97,43 @@ def test_evaluations_longer_than_the_link_timeout_keep_the_trainer_in_step(tmp_p
     (plain_metrics, plain_credited, plain_evals), (metrics, credited, evals) = runs[0], runs[6]
     assert len(evals) == 2 and all(int(e["selection_steps"]) > 0 for e in evals)
     assert metrics == plain_metrics and credited == plain_credited > 0
+
+
+def test_up_refuses_what_a_child_would_refuse_before_starting_anything(tmp_path):
+    # each child's config is resolved in `up` as the child resolves it: the simulator and the
+    # station take --set as given (beside --agent), the simulator its clock (no default for 0)
+    for args, wrong in ((["--speed", "0"], "sim.speed_factor"),
+                        (["--set", "agent.kind=foo"], "agent.kind"),
+                        (["--trainer", "none", "--speed", "-2"], "sim.speed_factor")):
+        done = up(tmp_path, *args, "--episodes", "1", "--run-dir", str(tmp_path / "run"))
+        assert done.returncode == 2, (args, done.stderr[-2000:])
+        (line,) = done.stderr.strip().splitlines()  # one line, before any child (no logs, no run dir)
+        assert wrong in line and "config error" in line, line
+        assert not (tmp_path / "run").exists()
+
+
+def test_up_whose_terminal_goes_away_stops_its_children_and_exits_without_a_traceback(tmp_path):
+    # `up` in a terminal (its controlling pty, as in tmux) whose other end closes, as when the tmux
+    # server is killed: the kernel hangs the terminal up (SIGHUP) and every later write to it fails
+    # with EIO. stderr goes to a file here so that a traceback, if any, can be read.
+    master, slave = os.openpty()
+    run_dir = tmp_path / "run"
+    with open(tmp_path / "stderr.txt", "w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIGS / "line.yaml"), "--gcs-port", "14597",
+             "--agent", "dqne", "--trainer", "none", "--episodes", "50", "--run-dir", str(run_dir)],
+            cwd=tmp_path, stdin=slave, stdout=slave, stderr=err, start_new_session=True,
+            preexec_fn=lambda: fcntl.ioctl(0, termios.TIOCSCTTY, 0))
+    os.close(slave)
+    deadline = time.monotonic() + 120
+    while not (run_dir / "metrics.csv").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # until it trains
+    assert proc.poll() is None, (tmp_path / "stderr.txt").read_text()[-2000:]
+    os.close(master)  # the terminal goes away
+    assert proc.wait(timeout=60) == 0  # an interrupted run's usual status
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert "Traceback" not in stderr and "Error" not in stderr, stderr[-3000:]
+    assert "interrupted" in stderr
+    for name in ("sim", "learner"):  # each child stopped (the learner with its checkpoint)
+        assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text()
+    assert (run_dir / "checkpoint.pt").exists()
