@@ -9,9 +9,9 @@ Process model (a torpedo: constant speed, constant turn rate, slowly varying cur
 exactly over dt for constant u, r, c: the vehicle moves along a circular arc, so the position
 advances by the chord u dt sinc(r dt / 2) in the direction psi + r dt / 2, plus the current's
 drift; psi += r dt; u and r are random walks; the current is a random walk, or a first-order
-Gauss-Markov process when `current_time_constant_s` > 0. filterpy's ExtendedKalmanFilter.predict()
-is linear (x = F x), so `_TorpedoEKF.predict_x` runs this nonlinear model and writes its
-Jacobian into F (and the discretised Q) before P = F P F' + Q is propagated.
+Gauss-Markov process when `current_time_constant_s` > 0. `_FilterState.predict_x` runs this
+nonlinear model and writes its Jacobian into F (and the discretised Q) before P = F P F' + Q is
+propagated.
 
 Measurements, each with its own timestamp: heading (residual wrapped to (-pi, pi]), yaw rate,
 position fix (north, east), over-ground velocity (north, east; nonlinear in psi and u). Each
@@ -25,9 +25,10 @@ Non-finite input never reaches the state ("non_finite").
 
 The algebra is filterpy's EKF equations written out for the sizes that occur, because at
 10 Hz the general matrix code (an LAPACK inverse of S, the Joseph form's 7x7 products, copies
-of the prior and posterior) was most of the filter's cost. The filterpy object (`_TorpedoEKF`)
-still holds x, P, F and Q and runs the motion model in predict_x; what changed is only how the
-numbers are combined (tests/test_estimator.py checks against filterpy's own update and predict
+of the prior and posterior) was most of the filter's cost. `_FilterState` holds x, P, F and Q as
+filterpy's ExtendedKalmanFilter did, so the module needs numpy alone (a policy flies on a
+companion computer without filterpy: `auv-sil fly`); tests/test_estimator.py checks it against
+filterpy's own update and predict
 over a long sequence with gated and reacquired measurements: same decisions, state and
 covariance to rounding, ~1e-12):
 * predict: P = F P F' + Q (as filterpy, without its prior copies), then P is symmetrised.
@@ -66,7 +67,6 @@ from dataclasses import dataclass
 from statistics import NormalDist
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 import auv_sil.config  # noqa: F401  first: importing a section module first is a circular import
 from auv_sil.sections.estimator import EstimatorConfig
@@ -182,14 +182,17 @@ class _MotionModel:
         return x_new
 
 
-class _TorpedoEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear motion model in predict_x (F = its Jacobian)."""
+class _FilterState:
+    """The filter's x and P, with the motion model's Jacobian F and noise Q written in place by
+    predict_x: the fields of filterpy's ExtendedKalmanFilter that this filter uses, initialised
+    as filterpy does (F the identity)."""
 
     def __init__(self, model: _MotionModel):
-        super().__init__(dim_x=DIM_X, dim_z=1)
         self.model = model
         self.dt = 0.0
         self.x = np.zeros(DIM_X)
+        self.P = np.eye(DIM_X)
+        self.F = np.eye(DIM_X)
         self.Q = np.zeros((DIM_X, DIM_X))
 
     def predict_x(self, u=0) -> None:  # noqa: ARG002 (filterpy's signature)
@@ -270,7 +273,7 @@ class NavigationEKF:
             f"{kind}_{reason}": 0 for kind in KIND_NAMES for reason in REASONS
         }
         self.initialized = False
-        self._kf = _TorpedoEKF(_MotionModel(cfg))
+        self._kf = _FilterState(_MotionModel(cfg))
         self._max_lag = cfg.max_lag_s
         self._reacquire_after = cfg.reacquire_after
         self._initial_variance = np.array([

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from filterpy.kalman import ExtendedKalmanFilter
 
 from auv_sil.config import ConfigError, load_config
 from autopilot_bridge.estimator import (
@@ -538,6 +539,17 @@ def test_gating_can_be_switched_off():
     assert ekf.update_position(0.1, 500.0, 0.0)
 
 
+class FilterpyTorpedo(ExtendedKalmanFilter):
+    """filterpy's EKF with the filter's nonlinear motion model in predict_x (F = its Jacobian)."""
+
+    def __init__(self, state):
+        super().__init__(dim_x=len(state.x), dim_z=1)
+        self.model, self.dt, self.x, self.P, self.Q = state.model, state.dt, state.x, state.P, state.Q
+
+    def predict_x(self, u=0):
+        self.x = self.model.step(self.x, self.dt, self.F, self.Q)
+
+
 class FilterpyAlgebra(NavigationEKF):
     """The same filter with filterpy's own predict() and update() (general matrix code, LAPACK
     inverse, Joseph form): the algebra the closed-form updates replaced, as the oracle."""
@@ -587,6 +599,7 @@ def test_closed_form_updates_match_filterpy_over_a_long_hostile_sequence():
     truth, seq = hostile_sequence(1200.0, seed=31)
     fast, oracle = new_filter(truth), new_filter(truth)
     oracle.__class__ = FilterpyAlgebra
+    oracle._kf = FilterpyTorpedo(oracle._kf)
     worst_x = worst_P = 0.0
     for t, kind, values in seq:
         assert deliver(fast, t, kind, values) == deliver(oracle, t, kind, values), (t, kind)
