@@ -185,7 +185,7 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Any:
     """Load a YAML file (or only defaults when `path` is None) and apply `--set` overrides."""
     source = str(path) if path is not None else "<defaults>"
-    data: dict[str, Any] = {}
+    text = None
     if path is not None:
         try:
             text = Path(path).read_text()
@@ -195,6 +195,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             raise ConfigError(source, None, f"cannot read: {err.strerror}") from None
         except UnicodeDecodeError:
             raise ConfigError(source, None, "not a UTF-8 text file") from None
+    return load_config_text(text, source, overrides)
+
+
+def load_config_text(text: str | None, source: str, overrides: list[str] | tuple[str, ...] = ()) -> Any:
+    """`load_config` of YAML text (None: only defaults) that came from `source` (named in errors),
+    e.g. the config a policy file carries."""
+    data: dict[str, Any] = {}
+    if text is not None:
         try:
             duplicate = _duplicate_key(yaml.compose(text, Loader=yaml.SafeLoader))
             loaded = yaml.safe_load(text)

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from auv_sil.mlp import Params, forward, forward_keeping_inputs  # noqa: F401 (re-exported)
 from learner.replay import ReplayBuffer
 
 if TYPE_CHECKING:  # only a type here; importing sections before auv_sil.config is circular
@@ -41,8 +42,6 @@ if TYPE_CHECKING:  # only a type here; importing sections before auv_sil.config 
 
 CHECKPOINT_FORMAT = 2  # 2: numpy network and Adam state (1 held torch state_dicts)
 
-Params = list[tuple[np.ndarray, np.ndarray]]
-"""(W, b) per linear layer, W as (in, out) so that a layer is x @ W + b; float32."""
 
 
 class QNetwork(nn.Module):
@@ -83,21 +82,6 @@ def module_of(params: Params) -> QNetwork:
 
 def copy_params(params: Params) -> Params:
     return [(W.copy(), b.copy()) for W, b in params]
-
-
-def forward(params: Params, x: np.ndarray) -> np.ndarray:
-    """Q-values: the MLP's forward pass (ReLU between layers)."""
-    return forward_keeping_inputs(params, x)[0]
-
-
-def forward_keeping_inputs(params: Params, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Q-values and each layer's input (what backward needs)."""
-    inputs = [x]
-    for W, b in params[:-1]:
-        x = np.maximum(x @ W + b, 0.0)
-        inputs.append(x)
-    W, b = params[-1]
-    return x @ W + b, inputs
 
 
 def backward(params: Params, inputs: list[np.ndarray], grad_q: np.ndarray, out: Params) -> None:
