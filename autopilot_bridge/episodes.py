@@ -11,6 +11,7 @@ import numpy as np
 from auv_sil.sections.episode import EpisodeConfig
 from autopilot_bridge.geometry import wrap_angle
 from autopilot_bridge.paths import Path
+from autopilot_bridge.rudder_activity import rudder_activity
 
 
 @dataclass(frozen=True)
@@ -92,12 +93,15 @@ def becomes_policy(terminations: str, mean_abs_d_m: float, kept_mean_abs_d_m: fl
 def fly_episode(bridge, policy: Callable[[Any], float], pose: StartPose, cfg: EpisodeConfig,
                 noise_seed: int = 0) -> dict[str, Any]:
     """One episode under a fixed policy (obs -> rudder rad), no learning: the evaluation metrics
-    (mean |d|, RMS true cross-track error) the follow baseline and greedy evaluations share."""
+    (mean |d|, RMS true cross-track error, rudder travel and reversals) the follow baseline and
+    greedy evaluations share."""
     obs = bridge.begin_episode(pose.north, pose.east, pose.heading, pose.speed, noise_seed)
     abs_d, xte_sq, steps, reason = [], [], 0, None
+    rudder = [bridge.rudder_rad]  # as commanded, after the safety limits
     while reason is None:
         obs = bridge.step(policy(obs))
         steps += 1
+        rudder.append(bridge.rudder_rad)
         abs_d.append(abs(obs.d))
         if obs.truth_cross_track is not None:
             xte_sq.append(obs.truth_cross_track ** 2)
@@ -106,7 +110,8 @@ def fly_episode(bridge, policy: Callable[[Any], float], pose: StartPose, cfg: Ep
         bridge.stop_control(obs.breach or "geofence")
     return {"steps": steps, "termination": reason, "start_offset_m": round(pose.offset_m, 3),
             "mean_abs_d_m": round(float(np.mean(abs_d)), 4),
-            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None}
+            "rms_cross_track_m": round(math.sqrt(float(np.mean(xte_sq))), 4) if xte_sq else None,
+            **rudder_activity(rudder, bridge.config.link.control_period_s)}
 
 
 def termination(d: float, finished: bool, steps: int, cfg: EpisodeConfig, breach: str | None) -> str | None:

@@ -13,6 +13,7 @@ from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.bridge import Bridge
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.episodes import EVAL_NOISE_SEED, fixed_start_poses, fly_episode, start_pose
+from autopilot_bridge.rudder_activity import mean_rudder_activity
 
 log = logging.getLogger("autopilot_bridge.follow")
 
@@ -59,6 +60,7 @@ def _summary(config: Any, bridge: Bridge, results: list[dict[str, Any]], started
         "lockstep": bridge.lockstep, "real_vehicle": bridge.real_vehicle, "episodes": len(results),
         "mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4) if results else None,
         "rms_cross_track_m": round(float(np.mean(rms)), 4) if rms else None,
+        **mean_rudder_activity(results),
         "wall_time_s": round(time.monotonic() - started, 2),
         "estimator": bridge.estimator_summary(),
         "refused_telemetry": dict(bridge.intake.refused),

@@ -133,7 +133,8 @@ def _learn_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="agent.seed and episode.seed")
     p.add_argument("--run-dir", metavar="D", help="run directory (default runs/<task>__<agent>__<seed>__<time>)")
     p.add_argument("--resume", metavar="D", help="continue the run in D from its checkpoint")
-    p.add_argument("--eval", metavar="CKPT", help="greedy evaluation of a checkpoint (no learning)")
+    p.add_argument("--eval", metavar="CKPT", help="greedy evaluation of a checkpoint (no learning; inside the safety "
+                                                  "envelope; --run-dir gets its episodes, tlog and recording)")
     p.set_defaults(run=run_learn, connections=("master", "station"))
 
 
@@ -160,7 +161,10 @@ def run_learn(args: argparse.Namespace) -> dict[str, Any]:
     config = load_config(config_file, overrides)
     try:
         if args.eval:
-            return evaluate(config, Path(args.eval), args.master, args.episodes)
+            if args.resume:
+                raise BadInput("--eval flies a checkpoint, --resume trains on: pick one")
+            run_dir = Path(args.run_dir or Path("runs") / f"eval__{run_name(config)}")
+            return evaluate(config, Path(args.eval), args.master, args.episodes, run_dir)
         run_dir = Path(args.resume or args.run_dir or Path("runs") / run_name(config))
         learner = Learner(config, run_dir, args.master, args.station, resume=bool(args.resume))
     except CheckpointError as err:
@@ -200,6 +204,89 @@ def run_convert_checkpoint(args: argparse.Namespace) -> dict[str, Any]:
         return convert(old, new, config, new_agent(config))
     except CheckpointError as err:
         raise BadInput(str(err)) from None
+
+
+def _export_parser(sub: Any) -> None:
+    p = sub.add_parser("export", help="write a run's kept policy as a small data file (or an ArduPilot Lua script)")
+    p.add_argument("source", metavar="RUN_DIR|CHECKPOINT", help="a run directory, or the checkpoint.pt in one")
+    p.add_argument("out", metavar="OUT", help="the policy file to write (.npz), or with --lua the script (.lua)")
+    p.add_argument("--lua", action="store_true",
+                   help="write an ArduPilot Lua script that computes the state and steers inside the autopilot")
+    p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.set_defaults(run=run_export)
+
+
+def run_export(args: argparse.Namespace) -> dict[str, Any]:
+    from pathlib import Path
+
+    from auv_sil.policy_file import PolicyFileError, read, write
+    from learner.export import CheckpointError, policy_from_checkpoint, run_files
+
+    source, out = Path(args.source), Path(args.out)
+    if not out.parent.is_dir():
+        raise BadInput(f"{out}: no directory {out.parent} to write it in")
+    try:
+        if args.lua and source.is_file() and source.suffix == ".npz":
+            policy = read(source)  # a policy file already exported
+        else:
+            policy, _ = policy_from_checkpoint(*run_files(source))
+    except (CheckpointError, PolicyFileError) as err:
+        raise BadInput(str(err)) from None
+    if args.lua:
+        from autopilot_bridge.lua_policy import write_script
+
+        size = write_script(policy, out)
+    else:
+        size = write(out, policy)
+    return {"command": "export", "out": str(out), "format": "lua" if args.lua else "npz", "bytes": size,
+            "task": policy.task, "state": list(policy.state_names), "actions_deg": list(policy.rudder_actions_deg),
+            "provenance": policy.provenance}
+
+
+def _fly_parser(sub: Any) -> None:
+    p = sub.add_parser("fly", help="fly an exported policy on a MAVLink vehicle (numpy and pymavlink only)")
+    _common(p)
+    p.add_argument("--policy", required=True, metavar="FILE", help="a policy file written by `auv-sil export`")
+    p.add_argument("--master", metavar="CONN", help="vehicle connection (link.master, udpin:127.0.0.1:14540)")
+    p.add_argument("--episodes", type=int, default=2, metavar="N", help="episodes from the evaluation starts")
+    p.add_argument("--run-dir", metavar="D", help="where its episodes, tlog and config go (default runs/fly__<task>__<time>)")
+    p.set_defaults(run=run_fly, connections=("master",))
+
+
+def run_fly(args: argparse.Namespace) -> dict[str, Any]:
+    import time
+    from pathlib import Path
+
+    from auv_sil.config import load_config_text
+    from auv_sil.policy_file import PolicyFileError, read
+    from autopilot_bridge.fly import PolicyMismatch, check_fits, fly
+
+    if args.episodes < 1:
+        raise BadInput(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        policy = read(Path(args.policy))
+    except PolicyFileError as err:
+        raise BadInput(str(err)) from None
+    # its own config (the path, guidance and vehicle it learned on) unless --config names another
+    if args.config:
+        config = load_config(args.config, args.overrides)
+        trained = load_config_text(policy.config_yaml, f"{args.policy} (its config)")
+        if trained.vehicle.model != config.vehicle.model:
+            raise BadInput(f"--policy {args.policy}: trained on the {trained.vehicle.model} vehicle model; "
+                           f"{args.config} says vehicle.model={config.vehicle.model}")
+    else:
+        config = load_config_text(policy.config_yaml, f"{args.policy} (its config)", args.overrides)
+    try:
+        check_fits(policy, config, f"--policy {args.policy}")
+    except PolicyMismatch as err:
+        raise BadInput(str(err)) from None
+    run_dir = Path(args.run_dir or Path("runs") / f"fly__{config.path.task}__{time.strftime('%Y%m%d-%H%M%S')}")
+    _stop_on_signals(_interrupt)
+    return fly(config, policy, args.master, args.episodes, run_dir)
+
+
+def _interrupt() -> None:
+    raise KeyboardInterrupt
 
 
 def _station_parser(sub: Any) -> None:
@@ -501,6 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
     _experiment_parser(sub)
     _keygen_parser(sub)
     _convert_checkpoint_parser(sub)
+    _export_parser(sub)
+    _fly_parser(sub)
     _station_parser(sub)
     _netem_parser(sub)
     _replay_parser(sub)

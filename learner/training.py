@@ -41,16 +41,21 @@ from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
 from learner.dqn import DQNAgent, copy_params, paired
 from learner.station_link import StationLink
+from autopilot_bridge.rudder_activity import rudder_activity
 
 log = logging.getLogger("learner")
 
 METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m", "env_return",
-           "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s"]
+           "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s",
+           "rudder_travel_deg_s", "rudder_reversals_per_min"]
+"""metrics.csv columns: one row per training episode (epsilon-greedy: its rudder figures include
+the exploration's)."""
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
          "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps",
-         "newest_mean_abs_d_m", "newest_rms_cross_track_m", "newest_terminations"]
+         "newest_mean_abs_d_m", "newest_rms_cross_track_m", "newest_terminations",
+         "eval_rudder_travel_deg_s", "eval_rudder_reversals_per_min"]
 """eval.csv columns. The eval_ columns judge the policy: the newest network, or with
 agent.policy_selection_starts the kept one (agent.policy_selection_keep), trained up to episode
 `policy_episode`. The selection_
@@ -83,6 +88,8 @@ class EpisodeStats:
     losses: list[float] = field(default_factory=list)
     human_count: int = 0
     human_sum: float = 0.0
+    rudder_commanded: list[float] = field(default_factory=list)
+    """The rudder sent at each step (after the safety limits), rad."""
 
 
 class Learner:
@@ -123,11 +130,7 @@ class Learner:
             self.station = StationLink(config.trainer, station or config.trainer.learner_endpoint,
                                        config.link.system_id, config.link.component_id,
                                        run_dir / "human_feedback.jsonl")
-        new_file = not (run_dir / "metrics.csv").exists()
-        self.metrics_file = open(run_dir / "metrics.csv", "a", newline="", buffering=1)
-        self.metrics = csv.DictWriter(self.metrics_file, METRICS)
-        if new_file:
-            self.metrics.writeheader()
+        self.metrics_file, self.metrics = open_rows(run_dir / "metrics.csv", METRICS)
 
     # ----------------------------------------------------------------- checkpoints
     def checkpoint(self) -> None:
@@ -276,14 +279,10 @@ class Learner:
                "policy_episode": self.judged_episode, **selection,
                "newest_mean_abs_d_m": newest.get("mean_abs_d_m", ""),
                "newest_rms_cross_track_m": newest.get("rms_cross_track_m", ""),
-               "newest_terminations": newest.get("terminations", "")}
-        path = self.run_dir / "eval.csv"
-        new_file = not path.exists()
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, EVALS)
-            if new_file:
-                writer.writeheader()
-            writer.writerow(row)
+               "newest_terminations": newest.get("terminations", ""),
+               "eval_rudder_travel_deg_s": judged["rudder_travel_deg_s"],
+               "eval_rudder_reversals_per_min": judged["rudder_reversals_per_min"]}
+        append_row(self.run_dir / "eval.csv", EVALS, row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
 
@@ -325,7 +324,9 @@ class Learner:
                 # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
                 "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),
                 "terminations": " ".join(r["termination"] for r in results),
-                "steps": sum(r["steps"] for r in results)}
+                "steps": sum(r["steps"] for r in results),
+                **{k: round(float(np.mean([r[k] for r in results])), 4)
+                   for k in ("rudder_travel_deg_s", "rudder_reversals_per_min")}}
 
     def _station_while_evaluating(self) -> None:
         """Between greedy steps: keep the station link alive both ways (heartbeats; an evaluation
@@ -376,6 +377,7 @@ class Learner:
             action = self.agent.act(obs.state, epsilon)
             rudder = self.agent.rudder_angle_rad(action)
             next_obs = self.bridge.step(rudder)
+            stats.rudder_commanded.append(self.bridge.rudder_rad)
             steps += 1
             reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
             tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL)
@@ -413,6 +415,7 @@ class Learner:
             "env_return": round(stats.env_return, 4), "human_count": stats.human_count,
             "human_sum": round(stats.human_sum, 4), "epsilon": round(epsilon, 4),
             "mean_loss": round(float(np.mean(stats.losses)), 6) if stats.losses else "",
+            **rudder_activity(stats.rudder_commanded, self.config.link.control_period_s),
             "wall_s": round(wall, 3), "steps_per_s": round(steps / wall, 1) if wall > 0 else 0.0,
         }
 
@@ -526,6 +529,26 @@ class Learner:
         self.bridge.close()
 
 
+def open_rows(path: Path, columns: list[str]) -> tuple[Any, csv.DictWriter]:
+    """A CSV file to append rows to (line-buffered), its header written when new. A file written
+    before a column was added keeps its own header: rows go in under it, the new columns left out."""
+    header = columns
+    if path.exists() and path.stat().st_size:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), columns)
+    f = open(path, "a", newline="", buffering=1)
+    writer = csv.DictWriter(f, header, extrasaction="ignore")
+    if header is columns:
+        writer.writeheader()
+    return f, writer
+
+
+def append_row(path: Path, columns: list[str], row: dict[str, Any]) -> None:
+    f, writer = open_rows(path, columns)
+    with f:
+        writer.writerow(row)
+
+
 def _mean_or_blank(values: list[float | None]) -> float | str:
     known = [v for v in values if v is not None]
     return round(float(np.mean(known)), 4) if known else ""
@@ -560,24 +583,44 @@ def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, 
     return fly_episode(bridge, policy, pose, episode_cfg, noise_seed)
 
 
-def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int) -> dict[str, Any]:
-    """Greedy episodes of a saved agent from the fixed evaluation starts; no learning."""
+def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: int, run_dir: Path) -> dict[str, Any]:
+    """`learn --eval`: the checkpoint's policy (the kept one, else the newest network) flown
+    greedily from the fixed evaluation starts, no learning, by the same code as `auv-sil fly`
+    (inside the safety envelope unless envelope.enabled is false); `run_dir` gets config.yaml,
+    episodes.csv, fly.tlog and, when recording is on, the recording."""
+    from auv_sil.policy_file import Policy
+    from autopilot_bridge.features import state_names
+    from autopilot_bridge.fly import fly
+
     agent = new_agent(config)
     payload = checkpoints.read(checkpoint_path, agent)
-    agent.load_state_dict(payload["agent"])
-    policy = paired(payload["policy"]["network"])  # the kept policy (policy selection), else the newest network
-    bridge = Bridge(config, master)
-    results = []
+    task, extended = config.path.task, config.guidance.extended_state
+    policy = Policy(paired(payload["policy"]["network"]), agent.input_scale, tuple(config.agent.rudder_actions_deg),
+                    task, extended, tuple(state_names(task, extended)), "",
+                    {"source": str(checkpoint_path), "episode": payload["policy"]["episode"]})
+    recorder = Recorder.open(config.recording, recording_id_for(run_dir), "learner",
+                             save_path=part_path(run_dir, "learner"), name=run_dir.name,
+                             control_period_s=config.link.control_period_s)
+    from autopilot_bridge.paths import make_path
+
+    recorder.log_path(make_path(config.path))
+    clock = {"episode": 0, "offset_s": 0.0, "last_s": 0.0, "step": 0}
+
+    def record(episode: int, step: int, obs: Any, rudder: float) -> None:
+        if episode != clock["episode"]:  # each episode's vehicle clock restarts: lay them end to end
+            if clock["episode"]:
+                recorder.log_episode_end(clock["episode"], float("nan"))
+            clock["episode"], clock["offset_s"] = episode, clock["offset_s"] + clock["last_s"]
+        clock["step"] += 1
+        clock["last_s"] = obs.time_s
+        recorder.log_step(clock["step"], episode, clock["offset_s"] + obs.time_s, obs, rudder, obs.reward)
+
     try:
-        bridge.connect()
-        poses = fixed_start_poses(bridge.path, config.episode, episodes)
-        for i, pose in enumerate(poses, start=1):
-            results.append({"episode": i, **greedy_episode(bridge, agent, pose, EVAL_NOISE_SEED + i, config.episode, policy)})
+        summary = fly(config, policy, master, episodes, run_dir, command="learn --eval",
+                      on_step=record if recorder.enabled else None)
     finally:
-        bridge.close()
-    return {"command": "learn --eval", "checkpoint": str(checkpoint_path),
-            "policy_episode": payload["policy"]["episode"], "episodes": results,
-            "mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4)}
+        recorder.close()
+    return {**summary, "checkpoint": str(checkpoint_path), "policy_episode": payload["policy"]["episode"]}
 
 
 def install_signal_handlers(learner: Learner) -> None:

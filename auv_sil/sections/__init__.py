@@ -6,6 +6,7 @@ degrees here (config is an edge), and the code converts to radians where it read
 
 from auv_sil.sections.agent import AgentConfig
 from auv_sil.sections.current import CurrentConfig
+from auv_sil.sections.envelope import EnvelopeConfig
 from auv_sil.sections.episode import EpisodeConfig
 from auv_sil.sections.estimator import EstimatorConfig
 from auv_sil.sections.firmware_json import FirmwareJsonConfig
@@ -32,6 +33,7 @@ SECTIONS: dict[str, type] = {
     "guidance": GuidanceConfig,
     "profile": ProfileConfig,
     "safety": SafetyConfig,
+    "envelope": EnvelopeConfig,
     "episode": EpisodeConfig,
     "agent": AgentConfig,
     "trainer": TrainerConfig,
