@@ -107,7 +107,10 @@ def read(path: Path) -> Policy:
     if data is None:
         raise PolicyFileError(f"{path}: larger than {MAX_BYTES >> 20} MiB: not an auv-sil policy file")
     try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+        archive = np.load(io.BytesIO(data), allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):  # a lone .npy array
+            raise ValueError("one array, not an archive")
+        with archive:
             arrays = {name: archive[name] for name in archive.files}
     except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as err:
         raise PolicyFileError(f"{path}: not an auv-sil policy file (not a numpy archive of arrays: {err})") from None
