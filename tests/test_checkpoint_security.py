@@ -316,7 +316,7 @@ def test_an_old_checkpoint_is_refused_then_converted_on_request(trained, tmp_pat
     original, converted = checkpoint.read(run_dir / "checkpoint.pt", agent), checkpoint.read(new, agent)
     assert _flat(converted) == _flat(original)
     out = summary_of(learn(tmp_path, port, "--eval", str(new), "--episodes", "1"))
-    assert out["command"] == "learn --eval" and len(out["episodes"]) == 1
+    assert out["command"] == "learn --eval" and len(out["per_episode"]) == 1
 
 
 def test_a_version_1_checkpoint_reads_with_its_online_network_as_the_policy(trained, tmp_path):
