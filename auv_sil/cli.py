@@ -211,7 +211,12 @@ def _export_parser(sub: Any) -> None:
     p.add_argument("source", metavar="RUN_DIR|CHECKPOINT", help="a run directory, or the checkpoint.pt in one")
     p.add_argument("out", metavar="OUT", help="the policy file to write (.npz), or with --lua the script (.lua)")
     p.add_argument("--lua", action="store_true",
-                   help="write an ArduPilot Lua script that computes the state and steers inside the autopilot")
+                   help="write an ArduPilot Lua script that computes the state and steers inside the autopilot "
+                        "(docs/lua-policy.md)")
+    p.add_argument("--lua-fallback", choices=["firmware", "stop"], default="firmware",
+                   help="outside the envelope: the firmware's own steering, or centre the rudder and HOLD")
+    p.add_argument("--lua-mode", type=int, default=10, metavar="MODE",
+                   help="the ArduRover mode number the script steers in (default 10, AUTO)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(run=run_export)
 
@@ -232,15 +237,28 @@ def run_export(args: argparse.Namespace) -> dict[str, Any]:
             policy, _ = policy_from_checkpoint(*run_files(source))
     except (CheckpointError, PolicyFileError) as err:
         raise BadInput(str(err)) from None
-    if args.lua:
-        from autopilot_bridge.lua_policy import write_script
-
-        size = write_script(policy, out)
-    else:
-        size = write(out, policy)
+    try:
+        size = _write_lua(policy, out, args) if args.lua else write(out, policy)
+    except PolicyFileError as err:
+        raise BadInput(str(err)) from None
     return {"command": "export", "out": str(out), "format": "lua" if args.lua else "npz", "bytes": size,
             "task": policy.task, "state": list(policy.state_names), "actions_deg": list(policy.rudder_actions_deg),
             "provenance": policy.provenance}
+
+
+def _write_lua(policy: Any, out: Any, args: argparse.Namespace) -> int:
+    """The Lua script, its envelope as the policy's config says (the `envelope` section, which
+    `fly` uses too), its fallback and mode as the flags say."""
+    from auv_sil.config import load_config_text
+    from autopilot_bridge.lua_policy import LuaOptions, write_script
+
+    envelope = load_config_text(policy.config_yaml or None, "the policy's config").envelope
+    try:
+        options = LuaOptions(corridor_m=envelope.corridor_m, course_error_deg=envelope.course_error_deg,
+                             hold_s=envelope.hold_s, fallback=args.lua_fallback, mode=args.lua_mode)
+    except ValueError as err:
+        raise BadInput(f"--lua: {err}") from None
+    return write_script(policy, out, options)
 
 
 def _fly_parser(sub: Any) -> None:
