@@ -327,13 +327,13 @@ def test_leaving_the_corridor_hands_back_to_the_firmware_until_hold_s_inside():
 
 def test_an_excursion_shorter_than_hold_s_restarts_the_wait():
     ap = line_autopilot(hold_s=1.0)
-    ap.at(10.0, 20.0, 0.0)
+    ap.at(10.0, 25.0, 0.0)  # beyond the default 20 m corridor
     ap.step()
     assert ap.out.commands == 0 and ap.status.takeovers["corridor"] == 1
     ap.at(10.0, 2.0, 0.0)
     for _ in range(5):
         ap.step()
-    ap.at(10.0, 20.0, 0.0)
+    ap.at(10.0, 25.0, 0.0)
     ap.step()
     ap.at(10.0, 2.0, 0.0)
     for _ in range(10):
