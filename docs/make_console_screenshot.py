@@ -1,9 +1,9 @@
-"""Regenerate the README's console screenshot: the real console, as a trainer sees it.
+"""Regenerate the training guide's console screenshot: the real console, as a trainer sees it.
 
 Runs `auv-sil up --config configs/line.yaml --agent dqnh --trainer human --speed 2` in a detached
 tmux pane of 120 x 40, waits for the learner, presses a few rewards the way a trainer would
 (judging what the screen says), captures the pane (`tmux capture-pane -p`), quits with `Q`, and
-writes the capture into README.md between the console-screenshot markers (and docs/console.txt).
+writes the capture into docs/training.md between the console-screenshot markers (and docs/console.txt).
 
     python docs/make_console_screenshot.py            # needs tmux; about a minute
 
@@ -93,15 +93,15 @@ def main() -> int:
         return 2
     shot = capture()
     (REPO / "docs" / "console.txt").write_text(shot + "\n")
-    readme = REPO / "README.md"
+    readme = REPO / "docs" / "training.md"
     text = readme.read_text()
     if BEGIN not in text or END not in text:
-        print(f"make_console_screenshot: README.md has no {BEGIN} ... {END} block", file=sys.stderr)
+        print(f"make_console_screenshot: docs/training.md has no {BEGIN} ... {END} block", file=sys.stderr)
         return 1
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     readme.write_text(f"{head}{BEGIN}\n```text\n{shot}\n```\n{END}{tail}")
-    print(f"README.md and docs/console.txt: console screenshot of {len(shot.splitlines())} lines")
+    print(f"docs/training.md and docs/console.txt: console screenshot of {len(shot.splitlines())} lines")
     return 0
 
 

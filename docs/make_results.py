@@ -442,6 +442,14 @@ def fill(path: Path, name: str, text: str) -> None:
     path.write_text(head + begin + "\n" + text.strip() + "\n" + end + rest.split(end, 1)[1])
 
 
+def fill_results(name: str, text: str) -> None:
+    """`fill` the page of docs/results that holds the <!-- name --> markers: the main page, or
+    the appendix page a table's history moved to."""
+    pages = [RESULTS / "README.md", *sorted((RESULTS / "appendix").glob("*.md"))]
+    holder = next((p for p in pages if f"<!-- {name} -->" in p.read_text()), pages[0])
+    fill(holder, name, text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--improved", metavar="SOURCE[,SOURCE...]",
@@ -480,7 +488,7 @@ def main() -> None:
     if probes:
         table = probe_table(probes)
         (RESULTS / f"{args.probe_table}.md").write_text(table)
-        fill(RESULTS / "README.md", args.probe_table, table)
+        fill_results(args.probe_table, table)
         print(table)
     if args.improved is None:
         return
@@ -500,21 +508,21 @@ def main() -> None:
     presets = preset_tables(sweeps)
     (RESULTS / "presets.md").write_text(presets)
     bar, side_by_side = presets.split("## ")[1:]  # the two sections, each "title\n\ntable"
-    fill(RESULTS / "README.md", "bar", bar.split("\n", 1)[1])
-    fill(RESULTS / "README.md", "side-by-side", side_by_side.split("\n", 1)[1])
+    fill_results("bar", bar.split("\n", 1)[1])
+    fill_results("side-by-side", side_by_side.split("\n", 1)[1])
     if args.tuning:
         references = {task: same_start_rms(improved, task) for task in TASKS}  # LOS+PID does not learn
         tuning = tuning_table(args.tuning, references)
         (RESULTS / "tuning.md").write_text(tuning)
-        fill(RESULTS / "README.md", "tuning", tuning)
+        fill_results("tuning", tuning)
         selection = selection_table(args.tuning, references)
         (RESULTS / "selection.md").write_text(selection)
-        fill(RESULTS / "README.md", "selection", selection)
+        fill_results("selection", selection)
     if keeps:
         references = {task: same_start_rms(improved, task) for task in TASKS}  # LOS+PID does not learn
         table = keep_table(keeps, references)
         (RESULTS / "keep.md").write_text(table)
-        fill(RESULTS / "README.md", "keep", table)
+        fill_results("keep", table)
         print(table)
     if args.compare:
         for agent, (runs, same) in same_training(improved, args.compare).items():
