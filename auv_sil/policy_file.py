@@ -72,6 +72,19 @@ class Policy:
         return math.radians(self.rudder_actions_deg[self.greedy_action(state)])
 
 
+def sticky_choice(q_values: np.ndarray, previous: int | None, margin: float) -> int:
+    """The greedy action, unless the previous one is within `margin` of the Q spread of it: then
+    the previous one again (hysteresis on the greedy choice). At 10 Hz one step's rudder barely
+    changes the return, so neighbouring rudder angles have near-tied Q-values and a plain argmax
+    flips between them; keeping the action until another is clearly better calms the rudder
+    without retraining. margin 0 (or no previous action) is the plain argmax."""
+    best = int(q_values.argmax())
+    if previous is None or margin <= 0 or previous == best:
+        return best
+    spread = float(q_values[best] - q_values.min())
+    return previous if float(q_values[best] - q_values[previous]) <= margin * spread else best
+
+
 def config_sha256(config_yaml: str) -> str:
     return hashlib.sha256(config_yaml.encode()).hexdigest()
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -138,11 +139,13 @@ def test_the_autopilots_estimator_flags_take_the_rudder_from_the_policy(tmp_path
     from autopilot_bridge.bridge import Bridge
     from autopilot_bridge.envelope import EKF_GPS_GLITCH, EKF_NEEDED, Envelope
 
+    from pymavlink.dialects.v20 import ardupilotmega
+
     config = load_config(CONFIGS / "line.yaml", ["profile.name=ardupilot-rover"])
     port = free_udp_port()
     bridge = Bridge(config, f"udpin:127.0.0.1:{port}")
-    vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
-                                         dialect="ardupilotmega")
+    # (a packer of ArduPilot's dialect, not mavutil's dialect switch: that is process-wide)
+    vehicle, packer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), ardupilotmega.MAVLink(None, 1, 1)
     try:
         bridge.link.target_system = 1
         envelope = Envelope(config.envelope, bridge)
@@ -150,7 +153,8 @@ def test_the_autopilots_estimator_flags_take_the_rudder_from_the_policy(tmp_path
         obs = bridge.observe(0.0)
         verdicts = []
         for flags in (EKF_NEEDED, EKF_NEEDED | EKF_GPS_GLITCH, EKF_NEEDED & ~16):
-            vehicle.mav.ekf_status_report_send(flags, 0.1, 0.1, 0.1, 0.1, 0.1)
+            report = ardupilotmega.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.1)
+            vehicle.sendto(report.pack(packer), ("127.0.0.1", port))
             deadline = 50
             while envelope._ekf_flags != flags and deadline:
                 bridge.link.poll(0.05)
