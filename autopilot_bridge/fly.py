@@ -69,12 +69,12 @@ def fly(config: Any, policy: Policy, master: str | None, episodes: int, run_dir:
         try:
             bridge.connect()
             for i, pose in enumerate(fixed_start_poses(bridge.path, config.episode, episodes), start=1):
-                step = [0]
+                step, pilot = [0], policy.pilot()
 
-                def policy_rudder(obs: Any) -> float:
+                def policy_rudder(obs: Any, pilot: Callable[[Any], float] = pilot) -> float:
                     nonlocal cpu_s
                     t0 = time.process_time()
-                    rudder = policy.rudder_rad(obs.state)
+                    rudder = pilot(obs.state)
                     cpu_s += time.process_time() - t0
                     return rudder
 

@@ -261,6 +261,7 @@ def _network_code(policy: Policy) -> str:
     else:
         parts.append("local INPUT_SCALE = {" + ", ".join(_f32_exact(v) for v in policy.input_scale) + "}")
     parts.append("local ACTIONS_RAD = {" + ", ".join(_num(math.radians(a)) for a in policy.rudder_actions_deg) + "}")
+    parts.append(f"local HYSTERESIS = {_num(policy.greedy_hysteresis)}  -- agent.greedy_hysteresis (0: plain argmax)")
     # Each row is a string of numbers read into a table at load: ~250 KB of heap at the peak of
     # loading a 64 x 64 network, where ~5,000 numeric literals cost ~550 KB (Lua 5.3's parser keeps
     # every constant of the chunk in one hash table while it compiles).
@@ -565,6 +566,18 @@ local function greedy(q)
   return best
 end
 
+-- the greedy action with hysteresis (auv_sil/policy_file.py sticky_choice): the previous action
+-- again unless the greedy one beats it by more than HYSTERESIS of the Q spread
+local last_action = nil
+local function sticky(q, previous)
+  local best = greedy(q)
+  if previous == nil or HYSTERESIS <= 0 or previous == best then return best end
+  local low = q[1]
+  for a = 2, #q do if q[a] < low then low = q[a] end end
+  if q[best] - q[previous] <= HYSTERESIS * (q[best] - low) then return previous end
+  return best
+end
+
 -- ============================================================ rudder limits (autopilot_bridge/safety.py)
 local last_rudder = 0.0
 
@@ -694,7 +707,7 @@ end
 
 local function begin()  -- armed and in MODE: a fresh start, like an episode's
   active, steering, inside_since, last_ms, first_command = true, true, nil, nil, true
-  ilos_integral = 0.0
+  ilos_integral, last_action = 0.0, nil
   local pwm = SRV_Channels:get_output_pwm(SERVO_FUNCTION)
   last_rudder = pwm and angle_of(pwm) or 0.0  -- the rate limit starts from where the rudder is
   say(6, "policy steers in ${mode_name}")
@@ -738,7 +751,7 @@ local function step()
   elseif not steering then
     if inside_since == nil then inside_since = now end
     if ms_between(inside_since, now) >= HOLD_S * 1000.0 then
-      steering, first_command = true, true
+      steering, first_command, last_action = true, true, nil
       local pwm = SRV_Channels:get_output_pwm(SERVO_FUNCTION)
       last_rudder = pwm and angle_of(pwm) or 0.0
       state = rl_state(p, course, desired, nav.yaw_rate, last_rudder)
@@ -749,7 +762,8 @@ local function step()
   status.steering = steering
   if not steering then return end
   local q = q_values(state)
-  local action = greedy(q)
+  local action = sticky(q, last_action)
+  last_action = action
   local rate_dt = dt
   if first_command then rate_dt = PERIOD_S end  -- as the bridge's first command of an episode
   first_command = false

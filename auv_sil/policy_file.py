@@ -10,6 +10,7 @@ layers), and `meta`, UTF-8 JSON bytes:
     state_names            its components, in order
     input_scale            what the state is multiplied by before the network (or null)
     rudder_actions_deg     the rudder angle of each network output, deg
+    greedy_hysteresis      the margin of the greedy choice (auv_sil.policy_file.sticky_choice)
     config                 the resolved config the policy learned with (YAML text): the path,
                            guidance, safety and vehicle settings the state depends on
     provenance             where it came from: source, config_sha256, commit, episode,
@@ -28,7 +29,7 @@ import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -38,7 +39,7 @@ FORMAT, VERSION = "auv-sil-policy", 1
 MAX_BYTES = 4 << 20
 """A policy file is ~40 KB for 64 x 64; anything this large is not one."""
 META_KEYS = {"format", "version", "task", "extended_state", "state_names", "input_scale",
-             "rudder_actions_deg", "config", "provenance"}
+             "rudder_actions_deg", "greedy_hysteresis", "config", "provenance"}
 
 
 class PolicyFileError(Exception):
@@ -55,6 +56,8 @@ class Policy:
     state_names: tuple[str, ...]
     config_yaml: str
     provenance: dict[str, Any] = field(default_factory=dict)
+    greedy_hysteresis: float = 0.0
+    """The margin of `sticky_choice` this policy flies with (agent.greedy_hysteresis)."""
 
     @property
     def state_dim(self) -> int:
@@ -68,8 +71,18 @@ class Policy:
         return int(self.q_values(state).argmax())
 
     def rudder_rad(self, state: Any) -> float:
-        """The rudder angle the policy picks in `state`, rad (before the safety limits)."""
+        """The rudder angle the plain greedy choice picks in `state`, rad (before the safety limits)."""
         return math.radians(self.rudder_actions_deg[self.greedy_action(state)])
+
+    def pilot(self) -> Callable[[Any], float]:
+        """state -> rudder rad for one flight (an episode): the greedy choice with this policy's
+        hysteresis, which remembers the action it chose last."""
+        previous: list[int | None] = [None]
+
+        def rudder(state: Any) -> float:
+            previous[0] = sticky_choice(self.q_values(state), previous[0], self.greedy_hysteresis)
+            return math.radians(self.rudder_actions_deg[previous[0]])
+        return rudder
 
 
 def sticky_choice(q_values: np.ndarray, previous: int | None, margin: float) -> int:
@@ -95,6 +108,7 @@ def write(path: Path, policy: Policy) -> int:
             "extended_state": policy.extended_state, "state_names": list(policy.state_names),
             "input_scale": None if policy.input_scale is None else [float(v) for v in policy.input_scale],
             "rudder_actions_deg": [float(a) for a in policy.rudder_actions_deg],
+            "greedy_hysteresis": float(policy.greedy_hysteresis),
             "config": policy.config_yaml, "provenance": policy.provenance}
     arrays: dict[str, np.ndarray] = {"meta": np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)}
     for i, (W, b) in enumerate(policy.params):
@@ -176,9 +190,12 @@ def _validated(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
                 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in scale)):
             raise bad(f"input_scale must be null or one finite number per input; got {scale!r}")
         scale = np.asarray(scale, dtype=np.float32)
+    margin = meta["greedy_hysteresis"]
+    if not (isinstance(margin, (int, float)) and not isinstance(margin, bool) and 0 <= margin < 1):
+        raise bad(f"greedy_hysteresis must be a number in [0, 1); got {margin!r}")
     if not isinstance(meta["task"], str) or not isinstance(meta["extended_state"], bool):
         raise bad("task must be a string and extended_state true or false")
     if not isinstance(meta["config"], str) or not isinstance(meta["provenance"], dict):
         raise bad("config must be YAML text and provenance a mapping")
     return Policy(params, scale, tuple(float(a) for a in actions), meta["task"], meta["extended_state"],
-                  tuple(names), meta["config"], meta["provenance"])
+                  tuple(names), meta["config"], meta["provenance"], float(margin))

@@ -40,7 +40,8 @@ def policy_from_checkpoint(checkpoint: Path, config_file: Path, overrides: list[
                   "evaluation": _evaluation(checkpoint.parent / "eval.csv", payload["policy"]["episode"])}
     task, extended = config.path.task, config.guidance.extended_state
     policy = Policy(paired(payload["policy"]["network"]), agent.input_scale, tuple(config.agent.rudder_actions_deg),
-                    task, extended, tuple(state_names(task, extended)), config_yaml, provenance)
+                    task, extended, tuple(state_names(task, extended)), config_yaml, provenance,
+                    agent.cfg.greedy_hysteresis)
     return policy, config
 
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from auv_sil import feedback, numerics
 from auv_sil.config import ConfigError, dump_config
+from auv_sil.policy_file import sticky_choice
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
 from auv_sil.errors import RuntimeFailure
@@ -376,11 +377,13 @@ class Learner:
                     break
             action = self.agent.act(obs.state, epsilon)
             rudder = self.agent.rudder_angle_rad(action)
+            rudder_before = self.bridge.rudder_rad
             next_obs = self.bridge.step(rudder)
             stats.rudder_commanded.append(self.bridge.rudder_rad)
             steps += 1
             reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
-            tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL)
+            learned_reward = next_obs.reward - self.agent.cfg.rudder_change_cost * abs(self.bridge.rudder_rad - rudder_before)
+            tid = self.agent.observe(obs.state, action, learned_reward, next_obs.state, reason in TERMINAL)
             self.longest_transition_s = max(self.longest_transition_s, next_obs.time_s - obs.time_s)
             if not self.credit.record_if_possible(tid, obs.time_s, next_obs.time_s):
                 self.clock_anomalies += 1
@@ -576,10 +579,13 @@ def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, 
                    params: Any = None, between_steps: Callable[[], None] | None = None) -> dict[str, Any]:
     """One episode with the greedy policy of `params` (default: the agent's online network) and
     no learning; the evaluation metrics. `between_steps()` runs before every step."""
+    margin, previous = agent.cfg.greedy_hysteresis, [None]
+
     def policy(obs: Any) -> float:
         if between_steps is not None:
             between_steps()
-        return agent.rudder_angle_rad(agent.greedy_action(obs.state, params))
+        previous[0] = sticky_choice(agent.q_values(obs.state, params), previous[0], margin)
+        return agent.rudder_angle_rad(previous[0])
     return fly_episode(bridge, policy, pose, episode_cfg, noise_seed)
 
 
@@ -597,7 +603,8 @@ def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: i
     task, extended = config.path.task, config.guidance.extended_state
     policy = Policy(paired(payload["policy"]["network"]), agent.input_scale, tuple(config.agent.rudder_actions_deg),
                     task, extended, tuple(state_names(task, extended)), "",
-                    {"source": str(checkpoint_path), "episode": payload["policy"]["episode"]})
+                    {"source": str(checkpoint_path), "episode": payload["policy"]["episode"]},
+                    agent.cfg.greedy_hysteresis)
     recorder = Recorder.open(config.recording, recording_id_for(run_dir), "learner",
                              save_path=part_path(run_dir, "learner"), name=run_dir.name,
                              control_period_s=config.link.control_period_s)

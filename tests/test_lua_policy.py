@@ -27,7 +27,7 @@ from lupa import lua53  # noqa: E402
 from auv_sil.config import config_to_dict, load_config, load_config_text  # noqa: E402
 from auv_sil.geodesy import GeodeticOrigin  # noqa: E402
 from auv_sil.mav import mavutil  # noqa: E402
-from auv_sil.policy_file import Policy, PolicyFileError  # noqa: E402
+from auv_sil.policy_file import Policy, PolicyFileError, sticky_choice  # noqa: E402
 from autopilot_bridge.features import state_and_reward, state_names, state_scale  # noqa: E402
 from autopilot_bridge.guidance import LosGuidance, select_course  # noqa: E402
 from autopilot_bridge.lua_policy import LuaOptions, instruction_estimate, lua_script, write_script  # noqa: E402
@@ -41,7 +41,7 @@ WIDE = LuaOptions(corridor_m=1000.0, course_error_deg=180.0)
 
 
 # ----------------------------------------------------------------------------- a policy
-def make_policy(config_file: Path, seed: int = 0, **overrides) -> Policy:
+def make_policy(config_file: Path, seed: int = 0, hysteresis: float = 0.0, **overrides) -> Policy:
     """A policy with the shape of a fresh agent's (state -> 64 -> 64 -> 7, input scale) and
     random weights, carrying the resolved config of `config_file` with `overrides`
     ({"guidance.extended_state": False, ...})."""
@@ -59,7 +59,7 @@ def make_policy(config_file: Path, seed: int = 0, **overrides) -> Policy:
     scale = (1.0 / np.asarray(state_scale(task, extended), np.float32)).astype(np.float32)
     return Policy(params, scale, tuple(cfg.agent.rudder_actions_deg), task, extended,
                   tuple(state_names(task, extended)), config_yaml,
-                  {"source": "tests/test_lua_policy.py", "episode": 0, "agent": "dqne", "seed": seed})
+                  {"source": "tests/test_lua_policy.py", "episode": 0, "agent": "dqne", "seed": seed}, hysteresis)
 
 
 # ----------------------------------------------------------------------------- a real telemetry log
@@ -217,6 +217,7 @@ class Reference:
         self.geo = GeodeticOrigin(origin[0] * 1e-7, origin[1] * 1e-7)
         self.period = cfg.link.control_period_s
         self.first = True
+        self.previous = None  # the action chosen last (the greedy choice's hysteresis)
 
     def step(self, nav: dict) -> dict:
         g = self.cfg.guidance
@@ -226,9 +227,9 @@ class Reference:
         state, _ = state_and_reward(self.cfg.path.task, self.path, out.point, out.desired_course, course,
                                     extended=g.extended_state, yaw_rate=nav["yaw_rate"], rudder=self.guard.last_angle_rad)
         self.first = False
-        action = self.policy.greedy_action(state)
-        rudder = self.guard.limit(self.policy.rudder_rad(state), self.period)
         q = self.policy.q_values(state)
+        action = self.previous = sticky_choice(q, self.previous, self.policy.greedy_hysteresis)
+        rudder = self.guard.limit(math.radians(self.policy.rudder_actions_deg[action]), self.period)
         return {"state": state, "action": action, "rudder": rudder, "pwm": self.profile.pwm(rudder),
                 "gap": float(np.sort(q)[-1] - np.sort(q)[-2])}
 
@@ -487,3 +488,11 @@ def test_a_policy_the_script_cannot_fly_is_refused():
         LuaOptions(fallback="glide")
     with pytest.raises(ValueError, match="mode"):
         LuaOptions(mode=4)
+
+
+def test_the_scripts_greedy_hysteresis_is_the_python_one_and_holds_the_rudder(logs):
+    origin, steps = logs["sinusoid"]
+    plain = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5), origin, steps)
+    sticky = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5, hysteresis=0.3), origin, steps)
+    assert sticky["pwm_agreement"] == 1.0 and sticky["action_agreement"] == 1.0
+    assert sticky["action_changes"] < plain["action_changes"], (sticky, plain)

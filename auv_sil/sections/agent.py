@@ -19,6 +19,8 @@ by the config loader, `auv_sil.config.load_config`).
     gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
     learning_rate         1e-3         1e-3   (DQNH 5e-4, KIND_PRESETS)
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
+    rudder_change_cost    0            0      (reward per rad of rudder moved)
+    greedy_hysteresis     0            0      (greedy flights keep the previous action when near)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
@@ -39,12 +41,12 @@ PRESETS: dict[str, dict[str, object]] = {
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
               "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
-              "learn_from_judged_only": False},
+              "learn_from_judged_only": False, "rudder_change_cost": 0.0, "greedy_hysteresis": 0.0},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
                  "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
-                 "learn_from_judged_only": False},
+                 "learn_from_judged_only": False, "rudder_change_cost": 0.0, "greedy_hysteresis": 0.0},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -168,6 +170,18 @@ class AgentConfig:
     default trainer half the steps get none. DQNHE learns from every step (its environment reward
     is on all of them) and ignores this. None: from the preset (improved DQNH true)."""
 
+    rudder_change_cost: float | None = None
+    """The environment reward the agent learns from loses this much per rad the commanded rudder
+    moved over the step (after the safety limits): r = R - cost |delta_t - delta_t-1|. The paper's
+    R says nothing of the rudder, and at 10 Hz neighbouring angles are near ties, so the greedy
+    rudder flips every step; with the rudder in the state (extended_state) the agent can learn
+    to hold it. The R reported (env_return, the figures) stays the paper's. None: from the preset."""
+    greedy_hysteresis: float | None = None
+    """Greedy flights (evaluation, policy selection, learn --eval, fly, the Lua script) keep the
+    previous action unless the greedy one beats it by more than this fraction of the Q spread
+    (`auv_sil.policy_file.sticky_choice`; 0: plain argmax). Training's own steps are unchanged.
+    None: from the preset."""
+
     human_credit: Literal["step", "window"] = "step"
     """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
     transition whose action was executing at t_h (right when the stamp names the judged moment,
@@ -215,6 +229,10 @@ class AgentConfig:
                 "epsilon_decay_episodes", f"must be >= 0, got {self.epsilon_decay_episodes}")
         require(0 <= self.seed < 2**32, "seed", f"must be in [0, 2^32), got {self.seed}")
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
+        require(self.rudder_change_cost is None or self.rudder_change_cost >= 0, "rudder_change_cost",
+                f"must be >= 0, got {self.rudder_change_cost}")
+        require(self.greedy_hysteresis is None or 0 <= self.greedy_hysteresis < 1, "greedy_hysteresis",
+                f"must be in [0, 1), got {self.greedy_hysteresis}")
         window = self.human_delay_window_s
         require(len(window) == 2 and 0 <= window[0] <= window[1], "human_delay_window_s",
                 f"must be [min, max] with 0 <= min <= max, got {list(window)}")
