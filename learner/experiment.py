@@ -319,9 +319,11 @@ def run_figures(rows: list[dict[str, str]]) -> dict[str, Any]:
     three evaluations lost a start."""
     evals = [(int(r["episode"]), float(r["eval_mean_abs_d_m"])) for r in rows]
     rms = [float(r["eval_rms_cross_track_m"]) for r in rows if r["eval_rms_cross_track_m"] != ""]
+    travel = [float(r["eval_rudder_travel_deg_s"]) for r in rows if r.get("eval_rudder_travel_deg_s", "") != ""]
     return {"converged": episodes_to_converge(evals),
             "final_d": statistics.fmean(e for _, e in evals[-2:]) if evals else None,
             "final_rms": statistics.fmean(rms[-2:]) if rms else None,
+            "final_travel": statistics.fmean(travel[-2:]) if travel else None,
             "lost_last3": any(lost_start(r["eval_terminations"], float(r["eval_mean_abs_d_m"])) for r in rows[-3:])}
 
 
@@ -341,6 +343,9 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
         final_d = [f["final_d"] for f in with_truth]
         rms_mean, rms_ci = mean_ci([f["final_rms"] for f in with_truth])
         reference = same_start_baselines.get(task, {}).get("rms_cross_track_m")
+        travel = [f["final_travel"] for f in figures if f["final_travel"] is not None]
+        travel_mean = statistics.fmean(travel) if travel else None
+        travel_reference = same_start_baselines.get(task, {}).get("rudder_travel_deg_s")
         rows.append({
             "task": task, "agent": agent, "variant": label, "seeds": len(jobs),
             "converged_runs": len(reached),
@@ -352,6 +357,9 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
             "final_greedy_rms_xte_ci95_m": round(rms_ci, 3) if not math.isnan(rms_ci) else None,
             "rms_vs_los_pid": round(rms_mean / reference, 3) if reference and not math.isnan(rms_mean) else None,
             "seeds_lost_start_last3": sum(f["lost_last3"] for f in figures),
+            "final_rudder_travel_deg_s": round(travel_mean, 3) if travel_mean is not None else None,
+            "rudder_travel_vs_los_pid": round(travel_mean / travel_reference, 2)
+            if travel_mean is not None and travel_reference else None,
         })
     for label, by_task, ratio in (("los-pid (baseline)", baselines, None),
                                   ("los-pid (evaluation starts)", same_start_baselines, 1.0)):
@@ -361,7 +369,9 @@ def summarize(plan: Plan, baselines: dict[str, dict[str, Any]],
                          "episodes_to_converge_min": None, "episodes_to_converge_max": None,
                          "final_greedy_mean_abs_d_m": base["mean_abs_d_m"],
                          "final_greedy_rms_xte_m": base["rms_cross_track_m"], "final_greedy_rms_xte_ci95_m": None,
-                         "rms_vs_los_pid": ratio, "seeds_lost_start_last3": None})
+                         "rms_vs_los_pid": ratio, "seeds_lost_start_last3": None,
+                         "final_rudder_travel_deg_s": base.get("rudder_travel_deg_s"),
+                         "rudder_travel_vs_los_pid": ratio})
     return rows
 
 
@@ -373,7 +383,8 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> None:
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     lines = ["| task | agent | variant | seeds | converged | episodes to converge, median [min-max] | "
              "final greedy mean abs d (m) | final greedy RMS xte (m) | RMS / LOS+PID's (same starts) | "
-             "seeds with a lost start in the last 3 evaluations |", "|" + "---|" * 10]
+             "seeds with a lost start in the last 3 evaluations | rudder travel (deg/s) | travel / LOS+PID's |",
+             "|" + "---|" * 12]
     for r in rows:
         conv = ("" if r["episodes_to_converge_median"] is None else
                 f"{r['episodes_to_converge_median']:g} [{r['episodes_to_converge_min']}-{r['episodes_to_converge_max']}]")
@@ -382,7 +393,9 @@ def write_table(rows: list[dict[str, Any]], out: Path) -> None:
                      f"{'' if r['converged_runs'] is None else r['converged_runs']} | {conv} | "
                      f"{r['final_greedy_mean_abs_d_m']} | {r['final_greedy_rms_xte_m']}{ci} | "
                      f"{'' if r['rms_vs_los_pid'] is None else r['rms_vs_los_pid']} | "
-                     f"{'' if r['seeds_lost_start_last3'] is None else r['seeds_lost_start_last3']} |")
+                     f"{'' if r['seeds_lost_start_last3'] is None else r['seeds_lost_start_last3']} | "
+                     f"{'' if r.get('final_rudder_travel_deg_s') is None else r['final_rudder_travel_deg_s']} | "
+                     f"{'' if r.get('rudder_travel_vs_los_pid') is None else r['rudder_travel_vs_los_pid']} |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
 
 
