@@ -106,10 +106,11 @@ PLOTS = {  # entity under plots/ -> (legend name, colour)
     "loss": ("TD loss", (200, 60, 140)),
     "episode_return": ("episode return", (60, 160, 160)),
     "tracking_error": ("tracking error, mean |d| per episode (m)", (230, 80, 60)),
+    "rudder_travel": ("rudder travel per episode (deg/s)", (150, 80, 200)),
     "rudder_pwm": ("steering servo (us)", (150, 80, 200)),
     "heading": ("heading (deg)", (70, 130, 230)),
 }
-PER_EPISODE = ("tracking_error", "episode_return")
+PER_EPISODE = ("tracking_error", "episode_return", "rudder_travel")
 """Series with one value per episode: drawn as dots joined by lines."""
 COLORS = {
     "path": (160, 160, 160), "truth": (60, 180, 90), "estimate": (70, 130, 230),
@@ -689,9 +690,10 @@ class Recorder:
 
     def log_episode_end(self, episode: int, mean_abs_d: float, *, env_return: float | None = None,
                         steps: int | None = None, termination: str = "", step: int | None = None,
-                        time_s: float | None = None) -> None:
+                        time_s: float | None = None, rudder_travel_deg_s: float | None = None) -> None:
         """The end of an episode: `plots/tracking_error` (mean |d|, m) on the episode timeline
-        (and at the last step's time), `plots/episode_return`, and a text line."""
+        (and at the last step's time), `plots/episode_return`, `plots/rudder_travel` (deg/s), and
+        a text line."""
         stream = self.stream
         if stream is None:
             return
@@ -701,10 +703,14 @@ class Recorder:
             stream.log("plots/tracking_error", rr.Scalars(float(mean_abs_d)))
         if env_return is not None and math.isfinite(env_return):
             stream.log("plots/episode_return", rr.Scalars(float(env_return)))
+        if rudder_travel_deg_s is not None and math.isfinite(rudder_travel_deg_s):
+            stream.log("plots/rudder_travel", rr.Scalars(float(rudder_travel_deg_s)))
         parts = [f"episode {episode} ended", termination and f"({termination})",
                  steps is not None and f"after {steps} steps", f"mean |d| {mean_abs_d:.2f} m"]
         if env_return is not None:
             parts.append(f"return {env_return:.1f}")
+        if rudder_travel_deg_s is not None:
+            parts.append(f"rudder travel {rudder_travel_deg_s:.1f} deg/s")
         stream.log(self._events, rr.TextLog(" ".join(p for p in parts if p), level=rr.TextLogLevel.INFO))
 
     def log_event(self, text: str, level: str | int = "INFO", time_s: float | None = None) -> None:

@@ -80,6 +80,7 @@ def default_blueprint(cfg: Any, control_period_s: float = 0.1, replay: bool = Fa
     learning = [
         _plot("tracking error per episode, mean |d| (m)", "tracking_error"),
         _plot("return per episode", "episode_return"),
+        _plot("rudder travel per episode (deg/s)", "rudder_travel"),
         _plot("steering servo (us)", "rudder_pwm", window_s=window) if replay else _plot("epsilon", "epsilon"),
         _plot("TD loss", "loss"),
     ]
@@ -87,8 +88,8 @@ def default_blueprint(cfg: Any, control_period_s: float = 0.1, replay: bool = Fa
         _plot("distance to path (m): red d (estimate), green truth", "d", "truth_cross_track", window_s=window),
         _plot("degrees: orange course error c_d - c, purple rudder", "course_error", "rudder", window_s=window),
         _plot("reward per step: teal environment, green diamonds human", "env_reward", "human_reward", window_s=window),
-        rrb.Horizontal(*learning[:2]),
-        rrb.Horizontal(*learning[2:]),
+        rrb.Horizontal(*learning[:3]),
+        rrb.Horizontal(*learning[3:]),
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, plots, column_shares=[3, 2]),

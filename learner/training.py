@@ -184,7 +184,8 @@ class Learner:
                 self.metrics.writerow(row)
                 rows.append(row)
                 self.recorder.log_episode_end(row["episode"], row["mean_abs_d_m"], env_return=row["env_return"],
-                                              steps=row["steps"], termination=row["termination"])
+                                              steps=row["steps"], termination=row["termination"],
+                                              rudder_travel_deg_s=row["rudder_travel_deg_s"])
                 log.info("episode %d/%d: %d steps (%s), mean|d| %.2f m, eps %.2f, %.0f steps/s",
                          row["episode"], episodes, row["steps"], row["termination"],
                          row["mean_abs_d_m"], row["epsilon"], row["steps_per_s"])

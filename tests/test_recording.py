@@ -82,7 +82,7 @@ def test_recorder_writes_the_scene_series_and_events_on_three_timelines(tmp_path
         if i == 12:
             rec.log_human_reward(0.8, 50.0 + 0.1 * 11, step=111, position=(16.5, 4.9), note="good")
     rec.log_event("geofence close", "WARNING")
-    rec.log_episode_end(3, 4.5, env_return=-43.5, steps=30, termination="path_end")
+    rec.log_episode_end(3, 4.5, env_return=-43.5, steps=30, termination="path_end", rudder_travel_deg_s=2.5)
     rec.close()
 
     reader = RrdReader(out)
@@ -90,7 +90,8 @@ def test_recorder_writes_the_scene_series_and_events_on_three_timelines(tmp_path
     assert (store.application_id, store.recording_id) == ("auv-sil", "rid-0001")
     assert len(reader.blueprints()) == 1  # the default blueprint travels with the scene owner's part
     rows = read_rrd(out)
-    for entity in STEP_ENTITIES + ["/world/path", "/events/learner", "/plots/tracking_error", "/world/human_reward"]:
+    for entity in STEP_ENTITIES + ["/world/path", "/events/learner", "/plots/tracking_error", "/plots/rudder_travel",
+                                   "/world/human_reward"]:
         assert entity in rows, f"{entity} missing; got {sorted(rows)}"
 
     (path_row,) = [r for r in rows["/world/path"] if "LineStrips2D:strips" in r]
@@ -204,6 +205,7 @@ def test_layout_has_one_unit_per_plot_and_a_view_following_the_vehicle(tmp_path)
     for a, b in [("epsilon", "loss"), ("episode_return", "tracking_error"), ("env_reward", "d"), ("d", "rudder")]:
         assert not any({a, b} <= group for group in together), f"{a} and {b} share a plot: {plots}"
     assert {"epsilon"} in together and {"loss"} in together and {"tracking_error"} in together
+    assert {"rudder_travel"} in together  # beside every tracking error, the rudder it cost
     assert not any("cross_track" in group for group in together)  # the estimate's d, not a copy under it
     origins = {origin for origin, _ in views.values()}
     assert {"/world", "/world/follow", "/events", "/credits"} <= origins
