@@ -267,11 +267,17 @@ class DQNAgent:
     # ---- learning -------------------------------------------------------------------------
 
     def observe(self, state: Any, action: int, env_reward: float, next_state: Any, done: bool,
-                human_reward: float = 0.0) -> int:
+                human_reward: float = 0.0, rudder_change_rad: float = 0.0) -> int:
         """Store a transition and count the step; return its transition_id (for late human
-        reward). `done` means terminated; pass False on a step-cap truncation."""
+        reward). `done` means terminated; pass False on a step-cap truncation. The rudder cost
+        (cfg.rudder_change_cost x rudder_change_rad) goes, once, into the reward this kind learns
+        from: the env column (DQNE, DQNHE), or the human column (DQNH), where it is no verdict."""
         self.steps += 1
-        return self.replay.add(state, action, env_reward, next_state, done, human_reward)
+        cost = self.cfg.rudder_change_cost * abs(rudder_change_rad)
+        if cost and self.reward_source == "human":
+            return self.replay.add(state, action, env_reward, next_state, done, human_reward - cost,
+                                   judged=human_reward != 0.0)
+        return self.replay.add(state, action, env_reward - cost, next_state, done, human_reward)
 
     def update_if_due(self) -> float | None:
         """`gradient_steps` x `update()` every `train_every` observed steps; call once per

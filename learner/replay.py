@@ -54,9 +54,11 @@ class ReplayBuffer:
         return min(self.next_id, self.capacity)
 
     def add(self, state: Any, action: int, env_reward: float, next_state: Any, done: bool,
-            human_reward: float = 0.0) -> int:
+            human_reward: float = 0.0, judged: bool | None = None) -> int:
         """Store one transition; return its transition_id. `done` means terminated: a step cap
-        (truncation) should pass done=False so the target still bootstraps."""
+        (truncation) should pass done=False so the target still bootstraps. `judged`: whether a
+        verdict reached it (None: whether human_reward is non-zero; a rudder cost in the human
+        column is not a verdict)."""
         slot = self.next_id % self.capacity
         self.states[slot] = state
         self.actions[slot] = action
@@ -64,7 +66,7 @@ class ReplayBuffer:
         self.human_rewards[slot] = human_reward
         self.next_states[slot] = next_state
         self.dones[slot] = float(done)
-        self.judged[slot] = human_reward != 0.0
+        self.judged[slot] = human_reward != 0.0 if judged is None else judged
         transition_id = self.next_id
         self.next_id += 1
         return transition_id

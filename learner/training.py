@@ -383,8 +383,8 @@ class Learner:
             stats.rudder_commanded.append(self.bridge.rudder_rad)
             steps += 1
             reason = termination(next_obs.d, next_obs.finished, steps, cfg.episode, next_obs.breach)
-            learned_reward = next_obs.reward - self.agent.cfg.rudder_change_cost * abs(self.bridge.rudder_rad - rudder_before)
-            tid = self.agent.observe(obs.state, action, learned_reward, next_obs.state, reason in TERMINAL)
+            tid = self.agent.observe(obs.state, action, next_obs.reward, next_obs.state, reason in TERMINAL,
+                                     rudder_change_rad=self.bridge.rudder_rad - rudder_before)
             self.longest_transition_s = max(self.longest_transition_s, next_obs.time_s - obs.time_s)
             if not self.credit.record_if_possible(tid, obs.time_s, next_obs.time_s):
                 self.clock_anomalies += 1

@@ -468,3 +468,19 @@ def test_n_step_update_bootstraps_from_the_state_n_steps_on():
     slots = copy.deepcopy(agent.replay.rng).integers(0, 2, size=2)  # the rows update samples
     assert set(slots) == {0, 1}  # seed 1 samples both rows
     assert agent.update() == pytest.approx(np.mean([expected[int(k)] for k in slots]), rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["dqne", "dqnh", "dqnhe"])
+def test_the_rudder_cost_goes_once_into_the_reward_each_kind_learns_from(kind):
+    cfg = load_config(overrides=[f"agent.kind={kind}", "agent.rudder_change_cost=2.0"]).agent.resolved()
+    agent = DQNAgent(cfg, state_dim=4)
+    state = np.zeros(4, np.float32)
+    tid = agent.observe(state, 3, 0.3, state, False, rudder_change_rad=-0.1)  # 0.1 rad moved: cost 0.2
+    replay, slot = agent.replay, tid % agent.replay.capacity
+    learned = float(replay.rewards_of(np.array([slot]), agent.reward_source)[0])
+    expected = {"dqne": 0.3 - 0.2, "dqnh": -0.2, "dqnhe": 0.3 - 0.2}[kind]
+    assert learned == pytest.approx(expected, abs=1e-6)
+    assert not replay.judged[slot]  # a cost is no verdict: DQNH learning from judged steps skips it
+    replay.add_human_reward(tid, 1.0)
+    assert replay.judged[slot]
+    assert float(replay.rewards_of(np.array([slot]), agent.reward_source)[0]) == pytest.approx(expected + (kind != "dqne"), abs=1e-6)

@@ -171,11 +171,13 @@ class AgentConfig:
     is on all of them) and ignores this. None: from the preset (improved DQNH true)."""
 
     rudder_change_cost: float | None = None
-    """The environment reward the agent learns from loses this much per rad the commanded rudder
-    moved over the step (after the safety limits): r = R - cost |delta_t - delta_t-1|. The paper's
-    R says nothing of the rudder, and at 10 Hz neighbouring angles are near ties, so the greedy
-    rudder flips every step; with the rudder in the state (extended_state) the agent can learn
-    to hold it. The R reported (env_return, the figures) stays the paper's. None: from the preset."""
+    """The reward the agent learns from loses this much per rad the commanded rudder moved over
+    the step (after the safety limits): r - cost |delta_t - delta_t-1|, in the env reward (DQNE,
+    DQNHE) or the human one (DQNH; a step is still judged only if a verdict reached it). The
+    paper's R says nothing of the rudder, and at 10 Hz neighbouring angles are near ties, so the
+    greedy rudder flips every step; with the rudder in the state (extended_state) the agent can
+    learn to hold it. The R reported (env_return, the figures) stays the paper's. None: from the
+    preset."""
     greedy_hysteresis: float | None = None
     """Greedy flights (evaluation, policy selection, learn --eval, fly, the Lua script) keep the
     previous action unless the greedy one beats it by more than this fraction of the Q spread
