@@ -388,7 +388,7 @@ def test_improved_preset_gives_each_agent_kind_its_measured_settings_and_explici
                 cfg.gradient_steps, cfg.rudder_change_cost)
 
     by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0), "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.0),
+    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0), "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.5),
                        "dqnhe": (3, 5, 0.95, False, 1e-3, 1, 2.0)}
     assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0)
     assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0)
