@@ -13,7 +13,6 @@ import logging
 import math
 import random
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,12 +21,14 @@ from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import mavlink
 from auv_sil.sections.estimator import AUTOPILOT_TUNING
 from auv_sil.tlog import TlogWriter
-from autopilot_bridge.estimator import NavEstimate, NavigationEKF
+from autopilot_bridge.estimator import NavigationEKF
 from autopilot_bridge.features import state_and_reward
 from autopilot_bridge.geometry import wrap_angle
 from autopilot_bridge.guidance import LosGuidance, select_course
-from autopilot_bridge.intake import TelemetryIntake, Truth
+from autopilot_bridge.intake import TelemetryIntake
+from autopilot_bridge.observation import Observation  # noqa: F401 (re-exported: the bridge's product)
 from autopilot_bridge.autopilot import Readiness, suggested_profile, take_control
+from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError, VehicleLink, VehicleRefused, result_name
 from autopilot_bridge.paths import Path, make_path
 from autopilot_bridge.profiles import PROFILES, make_profile
@@ -35,32 +36,6 @@ from autopilot_bridge.safety import SafetyGuard
 
 
 log = logging.getLogger("autopilot_bridge.bridge")
-
-
-@dataclass
-class Observation:
-    """Everything the learner and the displays need about one control step."""
-
-    time_s: float
-    state: np.ndarray
-    reward: float
-    d: float
-    """The paper's signed distance to P, m (+ = vehicle to starboard of the path)."""
-    cross_track: float
-    """Signed distance to the nearest path point (estimated), m."""
-    course: float
-    desired_course: float
-    course_error: float
-    """wrap(c_d - c), rad."""
-    target: tuple[float, float]
-    """The LOS point S (north, east)."""
-    point: tuple[float, float]
-    """The paper's P (north, east)."""
-    estimate: NavEstimate
-    truth: Truth | None
-    truth_cross_track: float | None
-    finished: bool
-    breach: str | None
 
 
 class Bridge:
@@ -208,7 +183,6 @@ class Bridge:
     def return_to_start(self, north: float, east: float, heading: float) -> Observation:
         """Steer with LOS+PID from where the vehicle is to a point APPROACH_M behind the start,
         then along the approach line through the start pose, until past the start."""
-        from autopilot_bridge.controllers import LosPid
         from autopilot_bridge.paths import StraightLine
 
         if not self.ekf.initialized:

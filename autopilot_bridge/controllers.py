@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from autopilot_bridge.bridge import Observation
+from autopilot_bridge.observation import Observation
 
 
 class LosPid:

@@ -501,6 +501,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
     from dataclasses import replace
 
     from learner.experiment import ablation_plan, paper_plan, run_experiment as run, with_overrides
+    from learner.experiment_rerun import record_figures
 
     for name in ("seeds", "episodes_line", "episodes_sinusoid", "eval_every", "workers"):
         if getattr(args, name) < 1:
@@ -527,7 +528,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
         plan = with_overrides(plan, args.overrides)
     except ValueError as err:
         raise BadInput(str(err)) from None
-    return run(plan, args.workers, args.backend, args.address, args.progress_every)
+    return run(plan, args.workers, args.backend, args.address, args.progress_every, recording=record_figures)
 
 
 def _replay_parser(sub: Any) -> None:

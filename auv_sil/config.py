@@ -19,6 +19,8 @@ from typing import Any, Literal, Mapping, get_args, get_origin
 
 import yaml
 
+from auv_sil.sections.validation import FieldError, require  # noqa: F401 (require: re-exported)
+
 
 class ConfigError(Exception):
     """A configuration problem, with where it is (file and dotted key)."""
@@ -27,20 +29,6 @@ class ConfigError(Exception):
         self.source, self.key, self.message = source, key, message
         where = f"{source}: {key}" if key else source
         super().__init__(f"{where}: {message}")
-
-
-class FieldError(ValueError):
-    """Raised by a section's validation; the loader adds the file and section name."""
-
-    def __init__(self, key: str, message: str):
-        self.key, self.message = key, message
-        super().__init__(f"{key}: {message}")
-
-
-def require(condition: bool, key: str, message: str) -> None:
-    """Reject an impossible value of field `key` in a section's __post_init__."""
-    if not condition:
-        raise FieldError(key, message)
 
 
 def _type_name(tp: Any) -> str:

@@ -28,7 +28,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from autopilot_bridge.episodes import LOST_MEAN_ABS_D_M, becomes_policy, lost_start
 
@@ -576,7 +576,9 @@ def evaluation_starts(task: str, overrides: tuple[str, ...]) -> int:
 
 
 def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
-                   progress_every_s: float = 30.0) -> dict[str, Any]:
+                   progress_every_s: float = 30.0, recording: Callable[[Plan], Path] | None = None) -> dict[str, Any]:
+    """Run the plan's jobs and baselines, write the table and figures; `recording(plan)` writes
+    the sweep's rerun recording (learner/experiment_rerun.py: record_figures), when given."""
     started, cpu_at_start = time.monotonic(), os.times()
     results = sweep(plan, workers, backend, address, progress_every_s)
     baselines, same_start = {}, {}
@@ -588,9 +590,7 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
     rows = summarize(plan, baselines, same_start)
     write_table(rows, plan.out)
     if not any(j.label for j in plan.jobs):
-        from learner.experiment_rerun import record_figures
-
-        figures = plot(plan) + [record_figures(plan)]
+        figures = plot(plan) + ([recording(plan)] if recording is not None else [])
     else:
         figures = [plot_ablation(plan, name) for name in ablation_names(plan)]
     cpu_now = os.times()  # local runs are waited-for children: their CPU adds up here (Ray's do not)

@@ -35,7 +35,7 @@ agent.loss=huber` is the paper's agent with a Huber loss.
 from dataclasses import dataclass, replace
 from typing import Literal
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 PRESETS: dict[str, dict[str, object]] = {
     "paper": {"loss": "mse", "double_dqn": False, "max_grad_norm": 0.0, "target_tau": 1.0,

@@ -8,7 +8,7 @@ continuous white noise, i.e. the 1-sigma growth of the quantity in one second (u
 from dataclasses import dataclass
 from typing import Literal
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ the firmware sends before it drives a channel) counts as trim.
 
 from dataclasses import dataclass
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 
 @dataclass(frozen=True)

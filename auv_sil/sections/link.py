@@ -3,7 +3,7 @@
 from dataclasses import dataclass
 from typing import Literal
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 from auv_sil.connection import connection_problem
 
 

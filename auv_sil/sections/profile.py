@@ -4,7 +4,7 @@ autopilot takes (autopilot_bridge/profiles.py has each autopilot's rules)."""
 from dataclasses import dataclass
 from typing import Literal
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 
 @dataclass(frozen=True)

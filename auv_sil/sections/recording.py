@@ -9,7 +9,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 MEMORY_LIMIT = re.compile(r"^\d+(\.\d+)?\s*(%|B|[KMGT]i?B)$")
 """What rerun's `memory_limit` accepts: a share of RAM ("25%") or a size ("2GB", "512MiB")."""

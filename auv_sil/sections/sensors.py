@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass
 
-from auv_sil.config import require
+from auv_sil.sections.validation import require
 
 
 @dataclass(frozen=True)
