@@ -68,7 +68,6 @@ from statistics import NormalDist
 
 import numpy as np
 
-import auv_sil.config  # noqa: F401  first: importing a section module first is a circular import
 from auv_sil.sections.estimator import EstimatorConfig
 
 __all__ = ["NavEstimate", "NavigationEKF", "wrap_angle"]

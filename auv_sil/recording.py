@@ -88,6 +88,7 @@ import numpy as np
 os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
 import rerun as rr  # noqa: E402
 
+from auv_sil.mav import mavlink as _mav  # noqa: E402
 from auv_sil.recording_layout import EARLIER_TRACKS, GRID_M, default_blueprint  # noqa: E402
 
 log = logging.getLogger("auv_sil.recording")
@@ -737,3 +738,14 @@ def _port_of(url: str) -> int:
         return urlsplit(url).port or 9876
     except ValueError:
         return 9876
+
+
+def severity_level(severity: int) -> str:
+    """The rerun TextLog level of a MAVLink STATUSTEXT severity."""
+    if severity <= _mav.MAV_SEVERITY_CRITICAL:
+        return "CRITICAL"
+    if severity == _mav.MAV_SEVERITY_ERROR:
+        return "ERROR"
+    if severity == _mav.MAV_SEVERITY_WARNING:
+        return "WARN"
+    return "DEBUG" if severity >= _mav.MAV_SEVERITY_DEBUG else "INFO"

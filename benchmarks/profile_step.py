@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 RESULTS = REPO / "benchmarks" / "results" / "step_profile.json"
 
 from auv_sil.config import load_config  # noqa: E402
-from auv_sil.launcher import Stack, free_udp_port  # noqa: E402
+from auv_sil_cli.launcher import Stack, free_udp_port  # noqa: E402
 from autopilot_bridge.bridge import Bridge  # noqa: E402
 from autopilot_bridge.intake import TelemetryIntake  # noqa: E402
 from autopilot_bridge.link import VehicleLink  # noqa: E402

@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine_info import machine  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from auv_sil.launcher import last_json  # noqa: E402
+from auv_sil_cli.launcher import last_json  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "soak.json"

@@ -74,7 +74,7 @@ def job_command(job: Job, run_dir: Path, eval_every: int, resume: bool) -> list[
             "episode.checkpoint_every=5", "recording.enabled=false",  # ~60 MB of .rrd per run otherwise
             f"episode.record_trajectories=[{','.join(str(e) for e in TRAJECTORY_EPISODES.get(job.task, ()))}]",
             *job.overrides]
-    from auv_sil.launcher import free_udp_port  # unique within this sweep: jobs run concurrently
+    from auv_sil.processes import free_udp_port  # unique within this sweep: jobs run concurrently
 
     cmd = [sys.executable, "-m", "auv_sil", "up", "--config", str(config_file(job.task)),
            "--ports", f"{free_udp_port()},{free_udp_port()}",
@@ -95,7 +95,7 @@ def run_job(job: Job, out: Path, eval_every: int) -> dict[str, Any]:
         return json.loads(done.read_text())
     resume = (run_dir / "checkpoint.pt").exists()
     started = time.monotonic()
-    from auv_sil.launcher import child_env  # the run's `up` dies with this sweep (SIGTERM: it checkpoints)
+    from auv_sil.processes import child_env  # the run's `up` dies with this sweep (SIGTERM: it checkpoints)
 
     proc = subprocess.run(job_command(job, run_dir, eval_every, resume), capture_output=True, text=True,
                           env=child_env())
@@ -133,7 +133,7 @@ def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...]
     if path.exists():
         return json.loads(path.read_text())
     path.parent.mkdir(parents=True, exist_ok=True)
-    from auv_sil.launcher import child_env, free_udp_port
+    from auv_sil.processes import child_env, free_udp_port
 
     port = free_udp_port()
     sets = [arg for o in overrides for arg in ("--set", o)]

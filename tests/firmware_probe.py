@@ -22,7 +22,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from auv_sil.launcher import Firmware, Stack, last_json  # noqa: E402
+from auv_sil_cli.launcher import Firmware, Stack, last_json  # noqa: E402
 
 READY_TEXT = "is using GPS"  # the EKF has a position (after "ArduPilot Ready", "EKF3 IMU0 initialised")
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from auv_sil.cli import main
+from auv_sil_cli.cli import main
 
 sys.exit(main(["sim", *sys.argv[1:]]))

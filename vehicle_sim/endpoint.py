@@ -122,7 +122,7 @@ class VehicleEndpoint:
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         log.info("STATUSTEXT: %s", text)
         if self.recorder is not None:
-            from auv_sil.replay import severity_level
+            from auv_sil.recording import severity_level
 
             self.recorder.log_event(text, severity_level(severity), time_s=self.world.time_s)
         self.emit(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))

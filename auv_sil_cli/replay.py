@@ -38,9 +38,9 @@ from auv_sil.config import ConfigError, load_config
 from auv_sil.feedback import HUMAN_REWARD, name_of
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, mavlink, mavutil
-from auv_sil.recording import Recorder, recording_id_for
+from auv_sil.recording import Recorder, recording_id_for, severity_level
 
-log = logging.getLogger("auv_sil.replay")
+log = logging.getLogger("auv_sil_cli.replay")
 
 TELEMETRY = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")
 STATUS_SERIES = {"EPSILON": "epsilon", "REWARD": "env_reward", "LOSS": "loss"}
@@ -51,17 +51,6 @@ REBOOT_JUMP_MS = 5000
 
 class ReplayError(ValueError):
     """The file is not a telemetry log we can replay (bad input, exit 2)."""
-
-
-def severity_level(severity: int) -> str:
-    """The rerun TextLog level of a MAVLink STATUSTEXT severity."""
-    if severity <= mavlink.MAV_SEVERITY_CRITICAL:
-        return "CRITICAL"
-    if severity == mavlink.MAV_SEVERITY_ERROR:
-        return "ERROR"
-    if severity == mavlink.MAV_SEVERITY_WARNING:
-        return "WARN"
-    return "DEBUG" if severity >= mavlink.MAV_SEVERITY_DEBUG else "INFO"
 
 
 def _text(value: Any) -> str:

@@ -82,7 +82,7 @@ def run_sim(args: argparse.Namespace) -> dict[str, Any]:
 
 def _run_ardupilot_json(args: argparse.Namespace, config: Any) -> dict[str, Any]:
     """`sim --ardupilot-json`: the firmware is the clock and the vehicle on the MAVLink link."""
-    from auv_sil.netem import NetemError, parse_address
+    from auv_sil_cli.netem import NetemError, parse_address
     from vehicle_sim.ardupilot_json import JsonPhysicsServer
     from vehicle_sim.endpoint import open_sim_recorder
 
@@ -387,7 +387,7 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     config = _check_up_config(args, lockstep)
     needs_terminal(args.trainer)
 
-    from auv_sil.launcher import run_up as up
+    from auv_sil_cli.launcher import run_up as up
     from learner.training import run_name  # (torch: seconds; after the checks of what the user typed)
 
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
@@ -421,7 +421,7 @@ def _firmware(args: argparse.Namespace) -> Any:
     """`up --firmware`: the SITL binary, its parameter files and its bound, checked up front."""
     from pathlib import Path
 
-    from auv_sil.launcher import Firmware
+    from auv_sil_cli.launcher import Firmware
 
     binary = Path(args.firmware)
     if not (binary.is_file() and os.access(binary, os.X_OK)):
@@ -442,7 +442,7 @@ def _firmware(args: argparse.Namespace) -> Any:
 
 
 def _netem_parser(sub: Any) -> None:
-    p = sub.add_parser("netem", help="fault-injecting UDP relay between two MAVLink endpoints (see auv_sil/netem.py)")
+    p = sub.add_parser("netem", help="fault-injecting UDP relay between two MAVLink endpoints (see auv_sil_cli/netem.py)")
     p.add_argument("--listen", required=True, metavar="HOST:PORT", help="where one peer sends (e.g. the sim's --out)")
     p.add_argument("--forward", required=True, metavar="HOST:PORT", help="the other peer (e.g. the learner's udpin)")
     for name in ("loss", "duplicate", "reorder", "corrupt"):
@@ -456,7 +456,7 @@ def _netem_parser(sub: Any) -> None:
 
 
 def run_netem(args: argparse.Namespace) -> dict[str, Any]:
-    from auv_sil.netem import Faults, Netem, NetemError, parse_address
+    from auv_sil_cli.netem import Faults, Netem, NetemError, parse_address
 
     try:
         faults = Faults(args.loss, args.duplicate, args.reorder, args.corrupt, args.delay_ms, args.jitter_ms)
@@ -545,7 +545,7 @@ def _replay_parser(sub: Any) -> None:
 
 
 def run_replay(args: argparse.Namespace) -> dict[str, Any]:
-    from auv_sil.replay import ReplayError, replay_tlog
+    from auv_sil_cli.replay import ReplayError, replay_tlog
 
     try:
         return replay_tlog(args.tlog, args.save, args.path_config, args.overrides, args.system,
@@ -616,7 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from auv_sil.launcher import die_with_parent
+    from auv_sil.processes import die_with_parent
 
     die_with_parent()  # a child of `up` never outlives it
     parser = build_parser()
