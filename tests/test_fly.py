@@ -206,3 +206,23 @@ def _messages(tlog: Path, kind: str) -> list:
     while (msg := conn.recv_match(type=kind)) is not None:
         out.append(msg)
     return out
+
+
+@pytest.mark.slow
+def test_fly_runs_from_a_fresh_venv_with_the_small_dependency_set_alone(trained, tmp_path):
+    """requirements-fly.txt and the project without its dependencies: no torch, rerun or filterpy
+    in the venv at all, and fly still flies (minutes: pip fetches numpy and pymavlink)."""
+    from conftest import REPO
+
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    pip = [str(venv / "bin" / "python"), "-m", "pip", "install", "-q"]
+    subprocess.run([*pip, "-r", str(REPO / "requirements-fly.txt")], check=True, timeout=600)
+    subprocess.run([*pip, "--no-deps", str(REPO)], check=True, timeout=600)
+    for absent in ("torch", "rerun", "filterpy", "scipy"):
+        probe = subprocess.run([str(venv / "bin" / "python"), "-c", f"import {absent}"], capture_output=True)
+        assert probe.returncode != 0, f"{absent} is installed in the fly venv"
+    summary_of(auv_sil(tmp_path, "export", str(trained), str(tmp_path / "policy.npz")))
+    flown = summary_of(with_sim(tmp_path, ["fly", "--policy", str(tmp_path / "policy.npz"), "--episodes", "1",
+                                           "--run-dir", str(tmp_path / "fly")], python=[str(venv / "bin" / "python")]))
+    assert flown["episodes_done"] == 1
