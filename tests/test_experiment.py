@@ -191,6 +191,7 @@ def test_every_ablation_level_is_a_valid_config_that_changes_its_key(name):
     assert loaded == values
 
 
+@pytest.mark.slow  # a Ray cluster's start and stop: ~50 s quiet, 100 s on shared cores (CI's budget)
 def test_the_sweep_runs_on_a_ray_cluster(tmp_path):
     """`--backend ray`: each job (its own three-process stack) runs on a worker of a local Ray
     instance that this test starts (in its own process group) and stops by that group."""
