@@ -73,11 +73,18 @@ def main() -> int:
     p.add_argument("--drive-s", type=float, default=20.0, help="wall s of overrides")
     p.add_argument("--steering", type=int, default=1700)
     p.add_argument("--throttle", type=int, default=1900)
+    p.add_argument("--lua", metavar="SCRIPT", help="an `auv-sil export --lua` script for the firmware's scripts/ "
+                   "(scripting on: SCR_ENABLE 1 and the heap and instruction budget its header asks for)")
     args = p.parse_args()
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     tree, work = Path(args.ardupilot), Path(args.workdir)
     (work / "firmware").mkdir(parents=True, exist_ok=True)
     defaults = ",".join(str(tree / "Tools/autotest/default_params" / f) for f in ("rover.parm", "motorboat.parm"))
+    if args.lua:  # the policy inside the autopilot: its script in scripts/ of the firmware's directory
+        (work / "firmware" / "scripts").mkdir(exist_ok=True)
+        (work / "firmware" / "scripts" / "policy.lua").write_text(Path(args.lua).read_text())
+        (work / "scripting.parm").write_text("SCR_ENABLE 1\nSCR_HEAP_SIZE 300000\nSCR_VM_I_COUNT 60000\n")
+        defaults += f",{work / 'scripting.parm'}"
     firmware = Firmware(tree / "build/sitl/bin/ardurover", defaults, args.ready_timeout + args.drive_s + 60)
     stack = Stack(work)  # logs in work/logs; stopped by pid: SIGINT, then kill
     sim = stack.start("sim", ["sim", "--ardupilot-json", firmware.json_address])
@@ -110,12 +117,18 @@ def main() -> int:
         result["armed"] = armed
         start_pos = seen.get("LOCAL_POSITION_NED")
         start_att = seen.get("ATTITUDE")
-        yaw_rates = []
+        yaw_rates, servo1, track = [], [], []
         end = time.monotonic() + args.drive_s
         while time.monotonic() < end:
             pump(conn, seen, texts, 0.5, rc=(args.steering, args.throttle))
             if "ATTITUDE" in seen:
                 yaw_rates.append(seen["ATTITUDE"].yawspeed)
+            if "SERVO_OUTPUT_RAW" in seen:
+                servo1.append(seen["SERVO_OUTPUT_RAW"].servo1_raw)
+            if "LOCAL_POSITION_NED" in seen:
+                track.append((round(seen["LOCAL_POSITION_NED"].x, 2), round(seen["LOCAL_POSITION_NED"].y, 2)))
+        result["servo1_us_seen"] = sorted(set(servo1))
+        result["track_ne_m"] = track
         end_pos = seen.get("LOCAL_POSITION_NED")
         if start_pos is not None and end_pos is not None:
             result["moved_m"] = round(math.hypot(end_pos.x - start_pos.x, end_pos.y - start_pos.y), 2)

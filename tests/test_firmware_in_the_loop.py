@@ -72,3 +72,46 @@ def test_up_with_the_firmware_learns_through_it(tmp_path):
     assert sim["mode"] == "ardupilot-json" and sim["steps"] > 10_000 and sim["resets"] == 0
     assert (run_dir / "firmware" / "eeprom.bin").exists()  # the firmware ran in its own directory
     assert (run_dir / "recording.sim.rrd").exists()  # truth from the physics, beside the learner's part
+
+
+def test_the_exported_lua_policy_loads_and_steers_inside_real_ardurover(tmp_path):
+    """`auv-sil export --lua` in the firmware's scripts/ (SCR_ENABLE 1): ArduRover runs it, it says
+    it is loaded, and once armed in the mode it was exported for (MANUAL here: the probe holds the
+    throttle by RC override) it takes the steering servo and steers along the path."""
+    import socket
+
+    from conftest import CONFIGS
+
+    port = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    port.bind(("127.0.0.1", 0))
+    master = f"udpin:127.0.0.1:{port.getsockname()[1]}"
+    port.close()
+    sim = subprocess.Popen([sys.executable, "-m", "auv_sil", "sim", "--config", str(CONFIGS / "line.yaml"), "--lockstep",
+                            "--out", master.replace("udpin", "udpout"), "--tlog", ""], cwd=tmp_path,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        learned = subprocess.run([sys.executable, "-m", "auv_sil", "learn", "--config", str(CONFIGS / "line.yaml"),
+                                  "--agent", "dqne", "--episodes", "3", "--master", master, "--run-dir",
+                                  str(tmp_path / "run"), "--set", "episode.eval_every=3", "--set", "path.length_m=40"],
+                                 cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    finally:
+        sim.send_signal(2)
+        sim.wait(timeout=20)
+    assert learned.returncode == 0, learned.stderr[-2000:]
+    exported = subprocess.run([sys.executable, "-m", "auv_sil", "export", "--lua", "--lua-mode", "0",
+                               str(tmp_path / "run"), str(tmp_path / "policy.lua")], capture_output=True, text=True)
+    assert exported.returncode == 0, exported.stderr
+    result = subprocess.run(
+        ["timeout", "420", "unshare", "-n", sys.executable, str(REPO / "tests/firmware_probe.py"),
+         "--ardupilot", str(TREE), "--workdir", str(tmp_path / "fw"), "--drive-s", "25",
+         "--steering", "1500", "--throttle", "1900", "--lua", str(tmp_path / "policy.lua")],
+        cwd=REPO, capture_output=True, text=True, timeout=450)
+    lines = [ln for ln in result.stdout.splitlines() if ln.startswith("{")]
+    assert result.returncode == 0 and lines, result.stdout[-2000:] + result.stderr[-2000:]
+    probe = json.loads(lines[-1])
+    texts = probe["statustexts"]
+    assert any(t.startswith("RLP: loaded") for t in texts), texts
+    assert any(t.startswith("RLP: policy steers in MANUAL") for t in texts), texts
+    assert not any("error" in t.lower() and ("RLP" in t or "Lua" in t) for t in texts), texts
+    print(json.dumps({k: probe[k] for k in ("servo1_us_seen", "wall_s") if k in probe}), [t for t in texts if "RLP" in t])
+    assert probe["armed"] and len(probe["servo1_us_seen"]) > 1, probe  # the script moved the rudder, not RC1's 1500
