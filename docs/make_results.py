@@ -59,6 +59,9 @@ TARGETS = {("line", "dqne"): (10, 10, 1.0), ("line", "dqnh"): (10, 5, 1.1), ("li
            ("sinusoid", "dqne"): (10, 20, 1.0), ("sinusoid", "dqnhe"): (10, 10, 1.0),
            ("sinusoid", "dqnh"): (9, 20, 1.2)}
 
+# issue 30's goal: the kept policies' rudder travel over LOS+PID's from the same starts
+CALM_GOAL = {"dqne": 1.5, "dqnhe": 1.5, "dqnh": 2.0}
+
 # ablation variants: directory under --tuning -> (task, what differs from the preset shipped before)
 VARIANTS = {
     "abl_paper": ("line", "paper preset (MSE, no double DQN, no clipping; paper state)"),
@@ -161,7 +164,10 @@ def group_of(judged: list[list[dict[str, str]]]) -> dict[str, object]:
             "final_rms": statistics.fmean(f["final_rms"] for f in figures),
             "lost_last3": sum(f["lost_last3"] for f in figures),
             "lost_after_10": sum(f["lost_any_after_10"] for f in figures),
-            "policy_change": statistics.fmean(changes) if changes else None}
+            "policy_change": statistics.fmean(changes) if changes else None,
+            # rudder travel: runs recorded before eval.csv had it have none (then None)
+            "final_travel": statistics.fmean(f["final_travel"] for f in figures)
+            if figures and all(f["final_travel"] is not None for f in figures) else None}
 
 
 def converge_text(g: dict[str, object]) -> str:
@@ -177,11 +183,13 @@ Sweeps = dict[str, tuple[tuple[Path, ...], str]]  # preset -> (its sources, how 
 def preset_tables(sweeps: Sweeps) -> str:
     lines = ["## The improved preset against the bar (seeds 0-9)", "",
              "| task | agent | converged (bar) | median episodes to converge (bar) | final greedy RMS / LOS+PID's, "
-             "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met |",
-             "|---|---|---|---|---|---|---|"]
+             "same starts (bar) | seeds with a lost start in the last 3 evaluations (bar 0) | met | "
+             "rudder travel / LOS+PID's, same starts (goal) |",
+             "|---|---|---|---|---|---|---|---|"]
     improved, improved_judge = sweeps["improved"]
     for task in TASKS:
         reference = same_start_rms(improved, task)
+        travel_reference = eval_starts_baseline(improved, task).get("rudder_travel_deg_s")
         for agent in AGENTS:
             for label, judge in (("", improved_judge), (", without selection", WITHOUT)):
                 runs = [r for r in runs_of(*improved) if r.name.startswith(f"{task}__{agent}__")]
@@ -193,9 +201,12 @@ def preset_tables(sweeps: Sweeps) -> str:
                 n_bar = n_bar * g["seeds"] // 10  # the bar is for 10 seeds
                 met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
                        and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
+                goal = CALM_GOAL[agent]
+                travel = ("-" if g["final_travel"] is None or not travel_reference
+                          else f"{g['final_travel'] / travel_reference:.2f} (<= {goal})")
                 lines.append(f"| {task} | {agent.upper()}{label} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
                              f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
-                             f"{g['lost_last3']} | {'yes' if met else 'no'} |")
+                             f"{g['lost_last3']} | {'yes' if met else 'no'} | {travel} |")
     lines += ["", "## Both presets side by side (the same seeds, budgets and settings otherwise)", "",
               "| task | agent | preset | converged | episodes to converge, median [min-max] | final greedy mean abs d (m) | "
               "final greedy RMS xte (m) | RMS / LOS+PID's | lost start in last 3 | evaluations after episode 10 "

@@ -378,8 +378,8 @@ def test_presets_resolve_and_explicit_values_win():
 
 def test_improved_preset_gives_each_agent_kind_its_measured_settings_and_explicit_values_win():
     """DQNHE three-step targets; both human-reward agents five episodes of exploration; DQNH a
-    longer horizon on the judged steps alone, at half the Adam step, twice per update; DQNE and
-    DQNH a rudder cost (DQNHE none: with it, sinusoid DQNHE lost its bar on seeds 0-9)."""
+    longer horizon on the judged steps alone, at half the Adam step, twice per update; DQNE a
+    rudder cost (DQNH and DQNHE none: with one, each lost its sinusoid bar on seeds 0-9)."""
     def per_kind(*overrides):
         agent = DQNAgent(agent_config(*overrides), 2)
         floor = next(ep for ep in range(100) if agent.epsilon_for_episode(ep) == agent.epsilon_for_episode(ep + 1))
@@ -388,7 +388,7 @@ def test_improved_preset_gives_each_agent_kind_its_measured_settings_and_explici
                 cfg.gradient_steps, cfg.rudder_change_cost)
 
     by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0), "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.5),
+    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0), "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.0),
                        "dqnhe": (3, 5, 0.95, False, 1e-3, 1, 0.0)}
     assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0)
     assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0)

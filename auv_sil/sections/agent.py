@@ -19,10 +19,9 @@ by the config loader, `auv_sil.config.load_config`).
     gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
     learning_rate         1e-3         1e-3   (DQNH 5e-4, KIND_PRESETS)
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
-    rudder_change_cost    0            2      (reward per rad of rudder moved; DQNH 0.5, DQNHE 0,
-                                               KIND_PRESETS)
-    greedy_hysteresis     0            0      (greedy flights keep the previous action when near;
-                                               DQNH 0.05)
+    rudder_change_cost    0            2      (reward per rad of rudder moved; DQNH and DQNHE 0,
+                                               KIND_PRESETS: with it they lost their sinusoid bar)
+    greedy_hysteresis     0            0      (greedy flights keep the previous action when near)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
 
@@ -55,8 +54,7 @@ PRESETS: dict[str, dict[str, object]] = {
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
     "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True,
-                          "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.5,
-                          "greedy_hysteresis": 0.05},
+                          "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 0.0}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
