@@ -202,7 +202,8 @@ def preset_tables(sweeps: Sweeps) -> str:
                 met = (g["converged"] >= n_bar and g["median"] is not None and g["median"] <= median_bar
                        and round(ratio, 2) <= ratio_bar and g["lost_last3"] == 0)
                 goal = CALM_GOAL[agent]
-                travel = ("-" if g["final_travel"] is None or not travel_reference
+                # (eval.csv records the kept policy's rudder only: no figure for the newest network's)
+                travel = ("-" if label or g["final_travel"] is None or not travel_reference
                           else f"{g['final_travel'] / travel_reference:.2f} (<= {goal})")
                 lines.append(f"| {task} | {agent.upper()}{label} | {g['converged']}/{g['seeds']} (>= {n_bar}) | "
                              f"{converge_text(g)} (<= {median_bar}) | {ratio:.2f} (<= {ratio_bar}) | "
