@@ -29,6 +29,7 @@ from processes import alive, children
 from terminal import Terminal
 
 STEP = r"step\s+(\d+)\s+vehicle time\s+([\d.]+) s"
+EPISODE_STEP = r"episode\s+(\d+)\s+step\s+(\d+)\s+vehicle time"
 
 
 def wait_gone(pids: list[int], timeout: float = 30.0) -> list[int]:
@@ -55,6 +56,12 @@ def step_on_screen(term: Terminal) -> tuple[int, float]:
     return int(found.group(1)), float(found.group(2))
 
 
+def progress_on_screen(term: Terminal) -> tuple[int, int]:
+    """(episode, step) on the status line: the run's progress, which goes on across episodes."""
+    found = term.wait(EPISODE_STEP)
+    return int(found.group(1)), int(found.group(2))
+
+
 def checkpoints_written(tmp_path) -> int:
     return (tmp_path / "run" / "logs" / "learner.log").read_text().count("checkpoint written")
 
@@ -74,6 +81,7 @@ def test_lockstep_presses_credited_pause_takes_no_step_and_ctrl_c_stops_everythi
         term.keys("p")
         term.wait(r"PAUSED \(confirmed by the learner")
         paused_at = step_on_screen(term)
+        paused_progress = progress_on_screen(term)
         first = term.text()
         time.sleep(1.5)
         # The link line's "heard ... s ago" cycles with the learner's 1 Hz heartbeat, so a later
@@ -90,10 +98,11 @@ def test_lockstep_presses_credited_pause_takes_no_step_and_ctrl_c_stops_everythi
 
         term.keys("p")
         term.wait(r"\nLEARNING\s+link UP")
+        # it steps again: later in the episode, or in the next one (a pause near an episode's end)
         deadline = time.monotonic() + 30
-        while step_on_screen(term)[0] == paused_at[0] and time.monotonic() < deadline:
+        while progress_on_screen(term) == paused_progress and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert step_on_screen(term)[0] > paused_at[0]
+        assert progress_on_screen(term) > paused_progress
 
         term.keys("\x03")  # Ctrl-C: SIGINT to up and the console, from the terminal
         assert term.finish() == 0
