@@ -160,6 +160,8 @@ def run_learn(args: argparse.Namespace) -> dict[str, Any]:
         config_file = str(resume_dir / "config.yaml")
     config = load_config(config_file, overrides)
     try:
+        if args.run_dir:
+            writable_dir(args.run_dir, "--run-dir")
         if args.eval:
             if args.resume:
                 raise BadInput("--eval flies a checkpoint, --resume trains on: pick one")
@@ -298,7 +300,8 @@ def run_fly(args: argparse.Namespace) -> dict[str, Any]:
         check_fits(policy, config, f"--policy {args.policy}")
     except PolicyMismatch as err:
         raise BadInput(str(err)) from None
-    run_dir = Path(args.run_dir or Path("runs") / f"fly__{config.path.task}__{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir = writable_dir(args.run_dir or Path("runs") / f"fly__{config.path.task}__{time.strftime('%Y%m%d-%H%M%S')}",
+                           "--run-dir")
     _stop_on_signals(_interrupt)
     return fly(config, policy, args.master, args.episodes, run_dir)
 
@@ -385,6 +388,10 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
             raise BadInput(f"{flag}: port {port} is out of range (1..65535)")
     lockstep = args.lockstep or (args.speed is None and args.trainer != "human")
     config = _check_up_config(args, lockstep)
+    if args.run_dir:
+        writable_dir(args.run_dir, "--run-dir")
+    if args.save:
+        writable_dir(Path(args.save).parent, "--save")
     needs_terminal(args.trainer)
 
     from auv_sil_cli.launcher import run_up as up
@@ -508,7 +515,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
             raise BadInput(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not 0 <= args.first_seed < 2**24:  # episode.seed * 100_003 + episode travels as a float
         raise BadInput(f"--first-seed must be in [0, 2^24), got {args.first_seed}")
-    out = Path(args.out)
+    out = writable_dir(args.out, "--out")
     if args.quick and args.ablation:
         plan = ablation_plan(out, args.ablation, 1, 4, eval_every=2)
         plan.jobs = [replace(j, overrides=(*j.overrides, "path.length_m=40")) for j in plan.jobs]
@@ -580,6 +587,23 @@ def _stop_on_signals(stop: Callable[[], None]) -> None:
 
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, handler)
+
+
+def writable_dir(path: Any, flag: str) -> Any:
+    """The directory the command writes in, made now (before anything starts) so that a path
+    that cannot be one is one line and exit 2, not a traceback from a child."""
+    from pathlib import Path
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise BadInput(f"{flag} {path}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise BadInput(f"{flag} {path}: cannot create it: {err.strerror or err}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise BadInput(f"{flag} {path}: not writable")
+    return path
 
 
 def _check_connections(args: argparse.Namespace) -> None:

@@ -137,3 +137,18 @@ def test_up_whose_terminal_goes_away_stops_its_children_and_exits_without_a_trac
     for name in ("sim", "learner"):  # each child stopped (the learner with its checkpoint)
         assert "Traceback" not in (run_dir / "logs" / f"{name}.log").read_text()
     assert (run_dir / "checkpoint.pt").exists()
+
+
+def test_launchers_refuse_an_output_path_that_cannot_be_a_directory_before_starting_anything(tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a directory")
+    for command, flag in ((["up", "--episodes", "1", "--run-dir"], "--run-dir"),
+                          (["up", "--episodes", "1", "--save"], "--save"),
+                          (["experiment", "--quick", "--out"], "--out"),
+                          (["learn", "--episodes", "1", "--run-dir"], "--run-dir")):
+        target = str(a_file / "x.rrd") if flag == "--save" else str(a_file)
+        done = subprocess.run([sys.executable, "-m", "auv_sil", *command, target], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2, (command, done.stderr[-2000:])
+        (line,) = done.stderr.strip().splitlines()
+        assert flag in line and "is not a directory" in line, line
