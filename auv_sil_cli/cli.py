@@ -515,7 +515,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
             raise BadInput(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not 0 <= args.first_seed < 2**24:  # episode.seed * 100_003 + episode travels as a float
         raise BadInput(f"--first-seed must be in [0, 2^24), got {args.first_seed}")
-    out = writable_dir(args.out, "--out")
+    out = Path(args.out)
     if args.quick and args.ablation:
         plan = ablation_plan(out, args.ablation, 1, 4, eval_every=2)
         plan.jobs = [replace(j, overrides=(*j.overrides, "path.length_m=40")) for j in plan.jobs]
@@ -535,6 +535,7 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
         plan = with_overrides(plan, args.overrides)
     except ValueError as err:
         raise BadInput(str(err)) from None
+    writable_dir(out, "--out")  # last: a refused --set leaves no directory behind
     return run(plan, args.workers, args.backend, args.address, args.progress_every, recording=record_figures)
 
 
