@@ -83,7 +83,10 @@ def test_polyline_desired_course_points_towards_the_leg(points, n, e, la):
     path = Polyline(points)
     c_d, _, p = desired_course(path, n, e, la)
     turn = wrap_angle(c_d - p.tangent_course)
-    if abs(p.signed_distance) > 1e-6:
+    # at a corner (P on a vertex) the vehicle is off both legs' ends: which leg's side it is on is
+    # not defined (found by hypothesis: a 153 deg corner, the vehicle beyond it)
+    at_a_corner = any(math.dist((p.north, p.east), v) < 1e-6 for v in points[1:-1])
+    if abs(p.signed_distance) > 1e-6 and not at_a_corner:
         assert math.copysign(1.0, turn) == -math.copysign(1.0, p.signed_distance)
 
 
