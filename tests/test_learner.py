@@ -275,7 +275,11 @@ def test_the_station_pauses_and_stops_the_learner_over_the_wire(tmp_path, sim):
 
     try:
         listen(120, lambda: seen["step"] is not None and seen["step"] > 20 and seen["state"] is not None)
-        assert seen["state"] == feedback.LEARNING
+        if seen["state"] != feedback.LEARNING:  # say what the learner did (seen once in a quiet suite run)
+            running = proc.proc.poll() is None
+            proc.stop()
+            raise AssertionError(f"state {seen['state']}, step {seen['step']}, learner "
+                                 f"{'running' if running else 'exited'}: {proc.stderr[-3000:]}")
         command(feedback.PAUSE, 1)
         listen(10, lambda: seen["state"] == feedback.PAUSED)
         assert seen["state"] == feedback.PAUSED
