@@ -261,13 +261,15 @@ def test_the_station_pauses_and_stops_the_learner_over_the_wire(tmp_path, sim):
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and not until():
             conn.write(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(conn.mav))
-            msgs, _, _ = read_messages(conn)
-            for msg in msgs:
-                name = feedback.name_of(msg) if msg.get_type().startswith("NAMED_VALUE") else ""
-                if name == feedback.STATE:
-                    seen["state"] = msg.value
-                elif name == "STEP":
-                    seen["step"] = msg.value
+            more = True
+            while more:  # every datagram waiting: the learner sends a status per step, ~1,000 a second
+                msgs, _, more = read_messages(conn)
+                for msg in msgs:
+                    name = feedback.name_of(msg) if msg.get_type().startswith("NAMED_VALUE") else ""
+                    if name == feedback.STATE:
+                        seen["state"] = msg.value
+                    elif name == "STEP":
+                        seen["step"] = msg.value
             time.sleep(0.01)
 
     def command(name: str, value: int) -> None:
