@@ -356,16 +356,23 @@ def _up_parser(sub: Any) -> None:
     p.add_argument("--save", metavar="FILE.rrd", help="write the run's rerun recording (all three processes) here")
     p.add_argument("--viewer", action="store_true", help="spawn a rerun viewer and stream the run to it live")
     p.add_argument("--ports", metavar="L,S", help="UDP ports for the learner's vehicle and station links (default: free ones)")
+    _firmware_flags(p, "the learner drives the firmware (tcp:127.0.0.1:5760, profile ardupilot-rover); "
+                       "--speed X is its --speedup")
+    p.set_defaults(run=run_up)
+
+
+def _firmware_flags(p: Any, what: str) -> None:
     p.add_argument("--firmware", metavar="ARDUROVER",
                    help="firmware in the loop: ArduPilot SITL (build/sitl/bin/ardurover) flies our physics "
-                        "over its JSON backend (UDP 9002) and the learner drives the firmware (tcp:127.0.0.1:5760, "
-                        "profile ardupilot-rover); --speed X is its --speedup. Run it in a private network "
+                        f"over its JSON backend (UDP 9002); {what}. Run it in a private network "
                         "namespace: the firmware serves MAVLink on every interface")
     p.add_argument("--firmware-defaults", metavar="F,G",
                    help="the firmware's --defaults (default: rover.parm,motorboat.parm of its tree's Tools/autotest/default_params)")
     p.add_argument("--firmware-timeout", type=float, default=3600.0, metavar="S",
                    help="wall-clock bound of the firmware process, s (default 3600)")
-    p.set_defaults(run=run_up)
+    p.add_argument("--firmware-rate-hz", type=int, metavar="HZ",
+                   help="SITL's physics rate SIM_RATE_HZ, servo frames per simulated second (default: SITL's 1200; "
+                        "ArduRover's loop is 50 Hz)")
 
 
 def run_up(args: argparse.Namespace) -> dict[str, Any]:
@@ -433,7 +440,7 @@ def _firmware(args: argparse.Namespace) -> Any:
     binary = Path(args.firmware)
     if not (binary.is_file() and os.access(binary, os.X_OK)):
         raise BadInput(f"--firmware {binary}: not an executable file (ArduPilot's build/sitl/bin/ardurover)")
-    if args.lockstep:
+    if getattr(args, "lockstep", False):
         raise BadInput("--firmware: the firmware is the clock (lock-stepped to the physics); use --speed X for its --speedup")
     if not 0 < args.firmware_timeout:
         raise BadInput(f"--firmware-timeout must be > 0 s, got {args.firmware_timeout}")
@@ -445,7 +452,10 @@ def _firmware(args: argparse.Namespace) -> Any:
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
         raise BadInput(f"--firmware-defaults: no such parameter file: {', '.join(missing)}")
-    return Firmware(binary.resolve(), ",".join(str(f.resolve()) for f in files), args.firmware_timeout)
+    if args.firmware_rate_hz is not None and not 50 <= args.firmware_rate_hz <= 2000:
+        raise BadInput(f"--firmware-rate-hz must be in [50, 2000] (ArduRover's loop is 50 Hz), got {args.firmware_rate_hz}")
+    return Firmware(binary.resolve(), ",".join(str(f.resolve()) for f in files), args.firmware_timeout,
+                    physics_rate_hz=args.firmware_rate_hz)
 
 
 def _netem_parser(sub: Any) -> None:
@@ -498,6 +508,13 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", help="Ray cluster address (--backend ray)")
     p.add_argument("--out", default="experiments/paper", help="output directory")
+    p.add_argument("--evaluate", metavar="SWEEP",
+                   help="judge a finished sweep (an experiment's --out) instead of training: the kept policies "
+                        "of its first --seeds seeds of --tasks x --agents, and LOS+PID, flown from the evaluation "
+                        "starts through --firmware; writes firmware.csv and firmware.md in --out")
+    _firmware_flags(p, "with --evaluate, each flight drives the firmware as a companion computer would")
+    p.add_argument("--speed", type=float, default=3.0, metavar="X",
+                   help="with --evaluate: the firmware's --speedup (default 3; the JSON loop tops out near 3 here)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(run=run_experiment)
 
@@ -516,6 +533,8 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 <= args.first_seed < 2**24:  # episode.seed * 100_003 + episode travels as a float
         raise BadInput(f"--first-seed must be in [0, 2^24), got {args.first_seed}")
     out = Path(args.out)
+    if args.evaluate or args.firmware:
+        return _evaluate_sweep(args, out)
     if args.quick and args.ablation:
         plan = ablation_plan(out, args.ablation, 1, 4, eval_every=2)
         plan.jobs = [replace(j, overrides=(*j.overrides, "path.length_m=40")) for j in plan.jobs]
@@ -537,6 +556,29 @@ def run_experiment(args: argparse.Namespace) -> dict[str, Any]:
         raise BadInput(str(err)) from None
     writable_dir(out, "--out")  # last: a refused --set leaves no directory behind
     return run(plan, args.workers, args.backend, args.address, args.progress_every, recording=record_figures)
+
+
+def _evaluate_sweep(args: argparse.Namespace, out: Any) -> dict[str, Any]:
+    """`experiment --evaluate SWEEP --firmware ARDUROVER`: checked here, flown by auv_sil_cli/firmware_eval.py."""
+    from pathlib import Path
+
+    if not (args.evaluate and args.firmware):
+        raise BadInput("--evaluate SWEEP and --firmware ARDUROVER go together: the firmware judges a finished sweep")
+    if args.quick or args.ablation or args.overrides:
+        raise BadInput("--evaluate flies the sweep's policies on their own configs: drop --quick, --ablation and --set")
+    if not 0 < args.speed <= 100:
+        raise BadInput(f"--speed must be in (0, 100], got {args.speed}")
+    firmware = _firmware(args)
+    from auv_sil_cli.firmware_eval import NothingToEvaluate, evaluate_through_firmware, sweep_runs
+
+    try:
+        sweep_runs(Path(args.evaluate), args.seeds, args.tasks, args.agents)  # an empty choice, up front
+    except NothingToEvaluate as err:
+        raise BadInput(str(err)) from None
+    writable_dir(out, "--out")
+    _stop_on_signals(_interrupt)
+    return evaluate_through_firmware(Path(args.evaluate), firmware, out, args.seeds, args.tasks, args.agents,
+                                     args.speed)
 
 
 def _replay_parser(sub: Any) -> None:

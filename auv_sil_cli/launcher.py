@@ -162,6 +162,11 @@ class Firmware:
     and CRUISE_THROTTLE (a parameter file after `defaults`), as a team sets them for its boat:
     the learner reads them like any ArduRover's and chooses its thrust from them."""
 
+    physics_rate_hz: int | None = None
+    """SITL's SIM_RATE_HZ: servo frames (physics steps) per simulated second; None keeps SITL's
+    1200. ArduRover's own loop runs at 50 Hz (SCHED_LOOP_RATE), so 400 still gives it 8 IMU
+    samples a loop while the JSON loop, whose Python physics is its ceiling, goes ~3x as far."""
+
     def learner_overrides(self) -> list[str]:
         """What the learner needs to drive the firmware (before the user's --set, which win)."""
         return ["--set", "profile.name=ardupilot-rover"]
@@ -169,10 +174,12 @@ class Firmware:
     def command(self, speedup: float, workdir: Path) -> list[str]:
         host = self.json_address.rpartition(":")[0]
         defaults = self.defaults
-        if self.cruise is not None:
-            cruise = workdir / "auv-sil-vehicle.parm"
-            cruise.write_text(f"CRUISE_SPEED {self.cruise[0]:g}\nCRUISE_THROTTLE {self.cruise[1]:g}\n")
-            defaults = f"{defaults},{cruise}"
+        ours = ([f"CRUISE_SPEED {self.cruise[0]:g}", f"CRUISE_THROTTLE {self.cruise[1]:g}"] if self.cruise else []) + \
+            ([f"SIM_RATE_HZ {self.physics_rate_hz}"] if self.physics_rate_hz else [])
+        if ours:
+            vehicle = workdir / "auv-sil-vehicle.parm"
+            vehicle.write_text("\n".join(ours) + "\n")
+            defaults = f"{defaults},{vehicle}"
         return ["timeout", str(int(self.timeout_s)), str(self.binary), "--model", f"JSON:{host}",
                 "--speedup", f"{speedup:g}", "--defaults", defaults, "-I0"]
 
