@@ -508,8 +508,8 @@ def _experiment_parser(sub: Any) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", help="Ray cluster address (--backend ray)")
     p.add_argument("--out", default="experiments/paper", help="output directory")
-    p.add_argument("--evaluate", metavar="SWEEP",
-                   help="judge a finished sweep (an experiment's --out) instead of training: the kept policies "
+    p.add_argument("--evaluate", metavar="SWEEP", nargs="+",
+                   help="judge finished sweeps (experiments' --out) instead of training: the kept policies "
                         "of its first --seeds seeds of --tasks x --agents, and LOS+PID, flown from the evaluation "
                         "starts through --firmware; writes firmware.csv and firmware.md in --out")
     _firmware_flags(p, "with --evaluate, each flight drives the firmware as a companion computer would")
@@ -572,12 +572,12 @@ def _evaluate_sweep(args: argparse.Namespace, out: Any) -> dict[str, Any]:
     from auv_sil_cli.firmware_eval import NothingToEvaluate, evaluate_through_firmware, sweep_runs
 
     try:
-        sweep_runs(Path(args.evaluate), args.seeds, args.tasks, args.agents)  # an empty choice, up front
+        sweep_runs([Path(s) for s in args.evaluate], args.seeds, args.tasks, args.agents)  # an empty choice, up front
     except NothingToEvaluate as err:
         raise BadInput(str(err)) from None
     writable_dir(out, "--out")
     _stop_on_signals(_interrupt)
-    return evaluate_through_firmware(Path(args.evaluate), firmware, out, args.seeds, args.tasks, args.agents,
+    return evaluate_through_firmware([Path(s) for s in args.evaluate], firmware, out, args.seeds, args.tasks, args.agents,
                                      args.speed)
 
 

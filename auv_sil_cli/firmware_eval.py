@@ -1,4 +1,4 @@
-"""`auv-sil experiment --evaluate SWEEP --firmware ARDUROVER`: a sweep's kept policies judged
+"""`auv-sil experiment --evaluate SWEEP [SWEEP ...] --firmware ARDUROVER`: a sweep's kept policies judged
 through real autopilot firmware.
 
 For each task of the sweep: our physics under ArduPilot SITL (as `up --firmware` starts them),
@@ -54,20 +54,28 @@ class SweepRun:
     path: Path
 
 
-def sweep_runs(sweep: Path, seeds: int, tasks: list[str], agents: list[str]) -> list[SweepRun]:
-    """The finished runs (a checkpoint and done.json) of the sweep's first `seeds` seeds of each
-    task and agent asked for, in task, agent, seed order."""
-    runs_dir = sweep / "runs"
-    if not runs_dir.is_dir():
-        raise NothingToEvaluate(f"--evaluate {sweep}: no runs/ directory there (not an `auv-sil experiment` --out)")
+def sweep_runs(sweeps: list[Path], seeds: int, tasks: list[str], agents: list[str]) -> list[SweepRun]:
+    """The finished runs (a checkpoint and done.json) of the first `seeds` seeds of each task and
+    agent asked for, in task, agent, seed order, from one sweep or several (e.g. one per agent;
+    a run found in two is an error)."""
     found: dict[tuple[str, str], list[SweepRun]] = {}
-    for d in sorted(runs_dir.iterdir()):
-        m = RUN_NAME.match(d.name)
-        if m and m["task"] in tasks and m["agent"] in agents and (d / "checkpoint.pt").is_file() \
-                and (d / "done.json").is_file():
-            found.setdefault((m["task"], m["agent"]), []).append(SweepRun(m["task"], m["agent"], int(m["seed"]), d))
+    for sweep in sweeps:
+        runs_dir = sweep / "runs"
+        if not runs_dir.is_dir():
+            raise NothingToEvaluate(f"--evaluate {sweep}: no runs/ directory there (not an `auv-sil experiment` --out)")
+        for d in sorted(runs_dir.iterdir()):
+            m = RUN_NAME.match(d.name)
+            if m and m["task"] in tasks and m["agent"] in agents and (d / "checkpoint.pt").is_file() \
+                    and (d / "done.json").is_file():
+                cell = found.setdefault((m["task"], m["agent"]), [])
+                twin = next((r for r in cell if r.seed == int(m["seed"])), None)
+                if twin is not None:
+                    raise NothingToEvaluate(f"--evaluate: {d.name} is in {twin.path.parent.parent} and in {sweep}: "
+                                            "name each run once")
+                cell.append(SweepRun(m["task"], m["agent"], int(m["seed"]), d))
     if not found:
-        raise NothingToEvaluate(f"--evaluate {sweep}: no finished run of {'/'.join(tasks)} x {'/'.join(agents)} in {runs_dir}")
+        raise NothingToEvaluate(f"--evaluate {' '.join(map(str, sweeps))}: no finished run of "
+                                f"{'/'.join(tasks)} x {'/'.join(agents)} there")
     chosen = []
     for key in sorted(found, key=lambda k: (tasks.index(k[0]), agents.index(k[1]))):
         chosen += sorted(found[key], key=lambda r: r.seed)[:seeds]
@@ -93,8 +101,8 @@ def _flight(stack: Stack, name: str, args: list[str]) -> dict[str, Any]:
     child = stack.start(name, args)
     deadline = time.monotonic() + FLIGHT_TIMEOUT_S
     while child.proc.poll() is None:
-        for other in stack.children:
-            if other is not child and other.proc.poll() is not None:
+        for other in (stack.child("sim"), stack.child("firmware")):  # the vehicle, not the flights before
+            if other is not None and other.proc.poll() is not None:
                 child.proc.kill()
                 raise RuntimeFailure(f"{other.name} died during the flight {name}: exit {other.proc.returncode}\n"
                                      f"{other.tail()}")
@@ -132,15 +140,20 @@ def _sim_figures_of_policy(policy_file: Path) -> dict[str, Any]:
             "rudder_travel_deg_s": get("eval_rudder_travel_deg_s")}
 
 
-def _baseline_on_sim(sweep: Path, task: str) -> dict[str, Any]:
-    path = sweep / "baseline" / f"{task}_eval_starts.json"
-    return json.loads(path.read_text()) if path.is_file() else {}
+def _baseline_on_sim(sweeps: list[Path], task: str) -> dict[str, Any]:
+    """LOS+PID on our simulator from the evaluation starts: the first sweep's baseline that has it."""
+    for sweep in sweeps:
+        path = sweep / "baseline" / f"{task}_eval_starts.json"
+        if path.is_file():
+            return json.loads(path.read_text())
+    return {}
 
 
-def evaluate_through_firmware(sweep: Path, firmware: Firmware, out: Path, seeds: int, tasks: list[str],
+def evaluate_through_firmware(sweeps: list[Path], firmware: Firmware, out: Path, seeds: int, tasks: list[str],
                               agents: list[str], speedup: float, episodes: int = 2) -> dict[str, Any]:
     started = time.monotonic()
-    runs = sweep_runs(sweep, seeds, tasks, agents)
+    out = out.resolve()  # the firmware runs in its own directory: every path it is given is absolute
+    runs = sweep_runs([s.resolve() for s in sweeps], seeds, tasks, agents)
     policies = export_policies(runs, out)
     rows: list[dict[str, Any]] = []
     csv_path = out / "firmware.csv"
@@ -166,7 +179,7 @@ def evaluate_through_firmware(sweep: Path, firmware: Firmware, out: Path, seeds:
                 baseline = _flight(stack, f"los-pid_{task}", [
                     "follow", "--controller", "los-pid", "--eval-starts", "--episodes", str(episodes), "--config",
                     config_file, *PROFILE, "--master", fw.master, "--tlog", str(out / task / "los-pid.tlog")])
-                row = _row(task, "los-pid", "", "", baseline, _baseline_on_sim(sweep, task))
+                row = _row(task, "los-pid", "", "", baseline, _baseline_on_sim(sweeps, task))
                 writer.writerow(row)
                 rows.append(row)
                 for run in task_runs:
@@ -185,7 +198,7 @@ def evaluate_through_firmware(sweep: Path, firmware: Firmware, out: Path, seeds:
     table = firmware_table(rows)
     (out / "firmware.md").write_text(table + "\n")
     print(table, flush=True)
-    return {"command": "experiment --evaluate", "sweep": str(sweep), "firmware": str(firmware.binary),
+    return {"command": "experiment --evaluate", "sweeps": [str(s) for s in sweeps], "firmware": str(firmware.binary),
             "speedup": speedup, "flights": len(rows), "csv": str(csv_path), "table": str(out / "firmware.md"),
             "wall_time_s": round(time.monotonic() - started, 1)}
 
@@ -198,14 +211,15 @@ def _mean(values: list[Any]) -> float | None:
 def firmware_table(rows: list[dict[str, Any]]) -> str:
     """Per task and agent, means over the seeds flown: through the firmware beside the simulator,
     as ratios to LOS+PID's through the same firmware from the same starts. mean |d| is of the
-    navigation the flight had: the firmware's EKF through the firmware (the learner never sees
-    our truth there), our EKF on the simulator."""
+    navigation the flight had (the firmware's EKF through the firmware, ours on the simulator);
+    RMS is of the true track (the firmware's SIMSTATE, our SIM_STATE)."""
     def fmt(x: float | None, digits: int = 2) -> str:
         return "" if x is None else f"{x:.{digits}f}"
 
     lines = ["| task | agent | seeds | mean \\|d\\| firmware (m) | on our simulator (m) | / LOS+PID firmware | "
-             "rudder travel firmware (deg/s) | on our simulator (deg/s) | / LOS+PID firmware | path ends | takeovers |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "RMS firmware (m) | on our simulator (m) | rudder travel firmware (deg/s) | on our simulator (deg/s) | "
+             "/ LOS+PID firmware | path ends | takeovers |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for task in dict.fromkeys(r["task"] for r in rows):
         base = next((r for r in rows if r["task"] == task and r["agent"] == "los-pid"), None)
         for agent in dict.fromkeys(r["agent"] for r in rows if r["task"] == task):
@@ -217,6 +231,8 @@ def firmware_table(rows: list[dict[str, Any]]) -> str:
             lines.append(f"| {task} | {agent} | {len(cell) if agent != 'los-pid' else ''} | {fmt(d)} | "
                          f"{fmt(_mean([r['sim_mean_abs_d_m'] for r in cell]))} | "
                          f"{fmt(ratio(d, 'mean_abs_d_m')) if agent != 'los-pid' else '1.00'} | "
+                         f"{fmt(_mean([r['rms_cross_track_m'] for r in cell]))} | "
+                         f"{fmt(_mean([r['sim_rms_cross_track_m'] for r in cell]))} | "
                          f"{fmt(travel)} | {fmt(_mean([r['sim_rudder_travel_deg_s'] for r in cell]))} | "
                          f"{fmt(ratio(travel, 'rudder_travel_deg_s')) if agent != 'los-pid' else '1.00'} | "
                          f"{ends}/{flights} | {sum(int(r['takeovers'] or 0) for r in cell)} |")

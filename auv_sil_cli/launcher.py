@@ -177,7 +177,7 @@ class Firmware:
         ours = ([f"CRUISE_SPEED {self.cruise[0]:g}", f"CRUISE_THROTTLE {self.cruise[1]:g}"] if self.cruise else []) + \
             ([f"SIM_RATE_HZ {self.physics_rate_hz}"] if self.physics_rate_hz else [])
         if ours:
-            vehicle = workdir / "auv-sil-vehicle.parm"
+            vehicle = workdir.resolve() / "auv-sil-vehicle.parm"  # absolute: the firmware runs in workdir
             vehicle.write_text("\n".join(ours) + "\n")
             defaults = f"{defaults},{vehicle}"
         return ["timeout", str(int(self.timeout_s)), str(self.binary), "--model", f"JSON:{host}",

@@ -25,7 +25,7 @@ def _cli(*args: str, cwd: Path = REPO, timeout: float = 120) -> subprocess.Compl
 def _flight(task, agent, seed, d, travel, sim_d=None, sim_travel=None, terminations="path_end path_end", takeovers=0):
     return {"task": task, "agent": agent, "seed": seed, "mean_abs_d_m": d, "rudder_travel_deg_s": travel,
             "terminations": terminations, "takeovers": takeovers, "sim_mean_abs_d_m": sim_d,
-            "sim_rudder_travel_deg_s": sim_travel}
+            "sim_rudder_travel_deg_s": sim_travel, "rms_cross_track_m": 2 * d, "sim_rms_cross_track_m": None}
 
 
 def test_the_firmware_table_gives_each_agent_its_seed_means_as_ratios_to_los_pid_through_the_firmware():
@@ -36,9 +36,10 @@ def test_the_firmware_table_gives_each_agent_its_seed_means_as_ratios_to_los_pid
     assert len(lines) == 4
     los, dqne = (line.split("|")[1:-1] for line in lines[2:])
     cells = [c.strip() for c in dqne]
-    # task, agent, seeds, |d| firmware, |d| simulator, ratio, travel firmware, travel simulator, ratio, ends, takeovers
-    assert cells == ["line", "dqne", "2", "2.20", "1.50", "1.10", "4.00", "2.10", "2.00", "3/4", "3"]
-    assert [c.strip() for c in los][5] == "1.00" and [c.strip() for c in los][8] == "1.00"
+    # task, agent, seeds, |d| firmware, |d| simulator, ratio, RMS firmware, RMS simulator, travel firmware,
+    # travel simulator, ratio, ends, takeovers
+    assert cells == ["line", "dqne", "2", "2.20", "1.50", "1.10", "4.40", "", "4.00", "2.10", "2.00", "3/4", "3"]
+    assert [c.strip() for c in los][5] == "1.00" and [c.strip() for c in los][10] == "1.00"
 
 
 @pytest.mark.parametrize("args, said", [
@@ -101,3 +102,24 @@ def test_a_sweeps_kept_policy_and_los_pid_fly_through_real_ardurover_into_one_ta
     assert (out / "policies" / "line__dqne__seed0.npz").is_file()
     assert (out / "line" / "line__dqne__seed0" / "fly.tlog").stat().st_size > 0
     assert (out / "line" / "firmware" / "eeprom.bin").exists()  # the firmware ran in its own directory
+
+
+def test_sweeps_that_both_hold_a_run_are_refused_and_the_first_seeds_of_each_cell_are_chosen(tmp_path):
+    from auv_sil_cli.firmware_eval import NothingToEvaluate, sweep_runs
+
+    def finished(sweep: str, name: str) -> None:
+        run = tmp_path / sweep / "runs" / name
+        run.mkdir(parents=True)
+        (run / "checkpoint.pt").write_bytes(b"")
+        (run / "done.json").write_text("{}")
+
+    for seed in (3, 0, 11, 1):
+        finished("a", f"line__dqne__seed{seed}")
+    finished("b", "sinusoid__dqnhe__seed0")
+    finished("b", "line__dqnh__seed7")
+    runs = sweep_runs([tmp_path / "a", tmp_path / "b"], 2, ["line", "sinusoid"], ["dqne", "dqnhe"])
+    assert [(r.task, r.agent, r.seed) for r in runs] == [("line", "dqne", 0), ("line", "dqne", 1),
+                                                         ("sinusoid", "dqnhe", 0)]
+    finished("b", "line__dqne__seed1")
+    with pytest.raises(NothingToEvaluate, match="line__dqne__seed1 is in .* and in"):
+        sweep_runs([tmp_path / "a", tmp_path / "b"], 2, ["line"], ["dqne"])
