@@ -177,12 +177,20 @@ class Bridge:
         self.last = None
         return self.observe(t)
 
-    APPROACH_M = 20.0  # length of the approach line that ends at the start pose
-    RETURN_MAX_S = 600.0  # vehicle time allowed to get back to the start
+    APPROACH_M = 60.0
+    """Length of the approach line that ends at the start pose: the REMUS turns on a ~15 m radius,
+    so after the U-turn it needs most of this to settle onto the line (20 m left it up to 10 m
+    off: episodes through the firmware began at |d| 20 m where the simulator's reset gives 10)."""
+    START_LATERAL_M = 2.0
+    START_HEADING_DEG = 15.0
+    """How close to the start pose an episode may begin: off the approach line by no more than this,
+    heading within this of the start heading; else around again."""
+    RETURN_MAX_S = 900.0  # vehicle time allowed to get back to the start
 
     def return_to_start(self, north: float, east: float, heading: float) -> Observation:
         """Steer with LOS+PID from where the vehicle is to a point APPROACH_M behind the start,
-        then along the approach line through the start pose, until past the start."""
+        then along the approach line through the start pose, until past the start; around again
+        (to the point behind, then the line) until the vehicle passes the start on the pose."""
         from autopilot_bridge.paths import StraightLine
 
         if not self.ekf.initialized:
@@ -194,21 +202,29 @@ class Bridge:
         mission = self.path
         start = obs.time_s
         try:
-            # two legs, each a line that starts where its leg starts (a polyline's extended end
-            # legs would count a vehicle already beyond the start as finished)
-            for leg_end in (behind, (north, east)):
-                here = (obs.estimate.north, obs.estimate.east)
-                if math.dist(here, leg_end) < 1.0:
-                    continue
-                course = math.atan2(leg_end[1] - here[1], leg_end[0] - here[0])
-                self.path = StraightLine(here[0], here[1], course, math.dist(here, leg_end))
-                self.guidance.reset()
-                while not self.path.is_finished(obs.estimate.north, obs.estimate.east):
-                    if obs.time_s - start > self.RETURN_MAX_S:
-                        raise VehicleRefused(
-                            f"return to start: not back within {self.RETURN_MAX_S:g} s of vehicle time "
-                            f"({math.dist((obs.estimate.north, obs.estimate.east), leg_end):.0f} m to go)")
-                    obs = self.step(controller(obs, self.config.link.control_period_s))
+            while True:
+                # two legs, each a line that starts where its leg starts (a polyline's extended end
+                # legs would count a vehicle already beyond the start as finished)
+                for leg_end in (behind, (north, east)):
+                    here = (obs.estimate.north, obs.estimate.east)
+                    if math.dist(here, leg_end) < 1.0:
+                        continue
+                    course = math.atan2(leg_end[1] - here[1], leg_end[0] - here[0])
+                    self.path = StraightLine(here[0], here[1], course, math.dist(here, leg_end))
+                    self.guidance.reset()
+                    while not self.path.is_finished(obs.estimate.north, obs.estimate.east):
+                        if obs.time_s - start > self.RETURN_MAX_S:
+                            raise VehicleRefused(
+                                f"return to start: not back within {self.RETURN_MAX_S:g} s of vehicle time "
+                                f"({math.dist((obs.estimate.north, obs.estimate.east), leg_end):.0f} m to go)")
+                        obs = self.step(controller(obs, self.config.link.control_period_s))
+                est = obs.estimate
+                lateral = -(est.north - north) * math.sin(heading) + (est.east - east) * math.cos(heading)
+                heading_error = math.degrees(wrap_angle(est.heading - heading))
+                if abs(lateral) <= self.START_LATERAL_M and abs(heading_error) <= self.START_HEADING_DEG:
+                    break
+                log.info("return to start: passed the start %.1f m off the approach line, heading %.0f deg off: "
+                         "around again", lateral, heading_error)
         finally:
             self.path = mission
             self.guidance.reset()

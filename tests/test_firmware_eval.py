@@ -84,7 +84,8 @@ def test_a_sweeps_kept_policy_and_los_pid_fly_through_real_ardurover_into_one_ta
     assert trained.returncode == 0, trained.stderr[-2000:]
     script = "ip link set lo up && exec timeout 1500 " + " ".join([
         sys.executable, "-m", "auv_sil", "experiment", "--evaluate", str(sweep), "--firmware", str(FIRMWARE),
-        "--tasks", "line", "--agents", "dqne", "--seeds", "1", "--speed", "3", "--out", str(out)])
+        "--tasks", "line", "--agents", "dqne", "--seeds", "1", "--speed", "10", "--firmware-rate-hz", "400",
+        "--out", str(out)])
     result = subprocess.run(["timeout", "1560", "unshare", "-n", "sh", "-c", script], cwd=tmp_path,
                             capture_output=True, text=True, timeout=1600)
     lines = [ln for ln in result.stdout.splitlines() if ln.startswith("{")]
@@ -102,6 +103,9 @@ def test_a_sweeps_kept_policy_and_los_pid_fly_through_real_ardurover_into_one_ta
     assert (out / "policies" / "line__dqne__seed0.npz").is_file()
     assert (out / "line" / "line__dqne__seed0" / "fly.tlog").stat().st_size > 0
     assert (out / "line" / "firmware" / "eeprom.bin").exists()  # the firmware ran in its own directory
+    assert "SIM_RATE_HZ 400" in (out / "line" / "firmware" / "auv-sil-vehicle.parm").read_text()
+    sim = json.loads((out / "line" / "logs" / "sim.log").read_text().splitlines()[-1])
+    assert sim["frame_rate_hz"] == 400 and sim["gaps"] == 0 and sim["resets"] == 0
 
 
 def test_sweeps_that_both_hold_a_run_are_refused_and_the_first_seeds_of_each_cell_are_chosen(tmp_path):
