@@ -442,6 +442,8 @@ def _firmware(args: argparse.Namespace) -> Any:
         raise BadInput(f"--firmware {binary}: not an executable file (ArduPilot's build/sitl/bin/ardurover)")
     if getattr(args, "lockstep", False):
         raise BadInput("--firmware: the firmware is the clock (lock-stepped to the physics); use --speed X for its --speedup")
+    if args.firmware_rate_hz is not None and not 50 <= args.firmware_rate_hz <= 2000:
+        raise BadInput(f"--firmware-rate-hz must be in [50, 2000] (ArduRover's loop is 50 Hz), got {args.firmware_rate_hz}")
     if not 0 < args.firmware_timeout:
         raise BadInput(f"--firmware-timeout must be > 0 s, got {args.firmware_timeout}")
     if args.firmware_defaults:
@@ -452,8 +454,6 @@ def _firmware(args: argparse.Namespace) -> Any:
     missing = [str(f) for f in files if not f.is_file()]
     if missing:
         raise BadInput(f"--firmware-defaults: no such parameter file: {', '.join(missing)}")
-    if args.firmware_rate_hz is not None and not 50 <= args.firmware_rate_hz <= 2000:
-        raise BadInput(f"--firmware-rate-hz must be in [50, 2000] (ArduRover's loop is 50 Hz), got {args.firmware_rate_hz}")
     return Firmware(binary.resolve(), ",".join(str(f.resolve()) for f in files), args.firmware_timeout,
                     physics_rate_hz=args.firmware_rate_hz)
 

@@ -194,7 +194,11 @@ def evaluate_through_firmware(sweeps: list[Path], firmware: Firmware, out: Path,
                              name, row["mean_abs_d_m"], row["sim_mean_abs_d_m"], row["rudder_travel_deg_s"],
                              row["wall_time_s"])
             finally:
-                stack.stop()
+                # the flight in the air first, while the firmware still answers it (its link would
+                # otherwise wait for a firmware that is gone), then the vehicle
+                flying = next((c.name for c in stack.children if c.name not in ("sim", "firmware")
+                               and c.proc.poll() is None), None)
+                stack.stop(first=flying)
     table = firmware_table(rows)
     (out / "firmware.md").write_text(table + "\n")
     print(table, flush=True)

@@ -46,6 +46,8 @@ def test_the_firmware_table_gives_each_agent_its_seed_means_as_ratios_to_los_pid
     (["--evaluate", "{sweep}"], "--evaluate SWEEP and --firmware ARDUROVER go together"),
     (["--evaluate", "{sweep}", "--firmware", "/bin/true", "--speed", "0"], "--speed must be in (0, 100]"),
     (["--evaluate", "{sweep}", "--firmware", "{sweep}/nothing"], "not an executable file"),
+    (["--evaluate", "{sweep}", "--firmware", "/bin/true", "--firmware-rate-hz", "10"],
+     "--firmware-rate-hz must be in [50, 2000]"),
     (["--evaluate", "{sweep}", "--firmware", "/bin/true", "--set", "agent.kind=dqne"], "drop --quick, --ablation and --set"),
 ])
 def test_experiment_evaluate_refuses_what_it_cannot_fly_in_one_line_before_anything_starts(tmp_path, args, said):
@@ -127,3 +129,21 @@ def test_sweeps_that_both_hold_a_run_are_refused_and_the_first_seeds_of_each_cel
     finished("b", "line__dqne__seed1")
     with pytest.raises(NothingToEvaluate, match="line__dqne__seed1 is in .* and in"):
         sweep_runs([tmp_path / "a", tmp_path / "b"], 2, ["line"], ["dqne"])
+
+
+def test_the_firmware_is_told_its_vehicle_parameters_by_an_absolute_path_and_its_physics_rate(tmp_path, monkeypatch):
+    """The firmware runs in its own working directory: a relative run directory (`up`'s default
+    runs/...) once gave it `--defaults ...,runs/x/firmware/auv-sil-vehicle.parm`, and it PANICked."""
+    from auv_sil_cli.launcher import Firmware
+
+    monkeypatch.chdir(tmp_path)
+    workdir = Path("runs/x/firmware")
+    workdir.mkdir(parents=True)
+    command = Firmware(Path("/ap/ardurover"), "/ap/rover.parm", 60.0, cruise=(1.5, 75.0),
+                       physics_rate_hz=400).command(10.0, workdir)
+    defaults = command[command.index("--defaults") + 1].split(",")
+    assert defaults[0] == "/ap/rover.parm" and Path(defaults[-1]).is_absolute()
+    assert Path(defaults[-1]).read_text().splitlines() == ["CRUISE_SPEED 1.5", "CRUISE_THROTTLE 75", "SIM_RATE_HZ 400"]
+    assert command[command.index("--speedup") + 1] == "10"
+    plain = Firmware(Path("/ap/ardurover"), "/ap/rover.parm", 60.0).command(1.0, workdir)
+    assert plain[plain.index("--defaults") + 1] == "/ap/rover.parm"  # nothing of ours to add
