@@ -462,6 +462,21 @@ def fill_results(name: str, text: str) -> None:
     fill(holder, name, text)
 
 
+def firmware_results(out: Path) -> None:
+    """The sweep's policies judged through the firmware (`auv-sil experiment --evaluate`)."""
+    table_file, csv_file = out / "firmware.md", out / "firmware.csv"
+    if not table_file.is_file() or not csv_file.is_file():
+        raise SystemExit(f"--firmware {out}: no firmware.md and firmware.csv there (an `experiment --evaluate` --out)")
+    (RESULTS / "firmware").mkdir(exist_ok=True)
+    shutil.copy(csv_file, RESULTS / "firmware" / "firmware.csv")
+    shutil.copy(table_file, RESULTS / "firmware" / "firmware.md")
+    table = table_file.read_text()
+    for page in (REPO / "docs" / "firmware.md", REPO / "README.md"):
+        fill(page, "firmware", table)
+    fill_results("firmware", table)
+    print(table)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--improved", metavar="SOURCE[,SOURCE...]",
@@ -478,7 +493,15 @@ def main() -> None:
                         "results page (default probes; another name keeps the probes table as it is)")
     parser.add_argument("--keep", action="append", default=[], metavar="LABEL=SOURCE[,SOURCE...]",
                         help="runs with policy selection, judged by each keep rule (repeatable; with --improved)")
+    parser.add_argument("--firmware", type=Path, metavar="DIR",
+                        help="an `experiment --evaluate ... --firmware` --out: its firmware.csv and firmware.md into "
+                        "docs/results/firmware/ and its table between the <!-- firmware --> markers of "
+                        "docs/firmware.md, docs/results and README.md")
     args = parser.parse_args()
+    if args.firmware is not None:
+        firmware_results(args.firmware)
+        if args.improved is None and not args.probe:
+            return
     keeps: dict[str, tuple[Path, ...]] = {}
     for keep in args.keep:
         label, sep, outs = keep.partition("=")
@@ -496,7 +519,7 @@ def main() -> None:
     if (args.improved is None) != (args.paper is None):
         parser.error("--improved and --paper go together (neither: only the --probe table is written)")
     if args.improved is None and not probes:
-        parser.error("nothing to write: give --improved and --paper, or --probe")
+        parser.error("nothing to write: give --improved and --paper, --probe or --firmware")
     if probes:
         table = probe_table(probes)
         (RESULTS / f"{args.probe_table}.md").write_text(table)
