@@ -35,6 +35,8 @@ fallback_steps: the steps it steered)."""
 
 StepHook = Callable[[int, int, Any, float], None]
 """on_step(episode, step, observation, rudder rad): e.g. the recording of `learn --eval`."""
+EpisodeHook = Callable[[dict[str, Any]], None]
+"""on_episode(row): each episode's episodes.csv row, once it is written."""
 
 
 class PolicyMismatch(ValueError):
@@ -52,7 +54,8 @@ def check_fits(policy: Policy, config: Any, where: str) -> None:
 
 
 def fly(config: Any, policy: Policy, master: str | None, episodes: int, run_dir: Path,
-        command: str = "fly", on_step: StepHook | None = None) -> dict[str, Any]:
+        command: str = "fly", on_step: StepHook | None = None,
+        on_episode: EpisodeHook | None = None) -> dict[str, Any]:
     """Greedy episodes of `policy` from the evaluation starts; the summary (also on failure, in
     the RuntimeFailure)."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -94,6 +97,8 @@ def fly(config: Any, policy: Policy, master: str | None, episodes: int, run_dir:
                 row["fallback_steps"] = after["fallback_steps"] - before["fallback_steps"]
                 writer.writerow(row)
                 rows.append(row)
+                if on_episode is not None:
+                    on_episode(row)
                 log.info("episode %d: %d steps (%s), mean|d| %.2f m, rudder %.2f deg/s, %d takeovers", i,
                          row["steps"], row["termination"], row["mean_abs_d_m"], row["rudder_travel_deg_s"],
                          row["takeovers"])

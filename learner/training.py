@@ -612,20 +612,27 @@ def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: i
     from autopilot_bridge.paths import make_path
 
     recorder.log_path(make_path(config.path))
-    clock = {"episode": 0, "offset_s": 0.0, "last_s": 0.0, "step": 0}
+    clock = {"offset_s": 0.0, "last_s": 0.0, "step": 0}
 
     def record(episode: int, step: int, obs: Any, rudder: float) -> None:
-        if episode != clock["episode"]:  # each episode's vehicle clock restarts: lay them end to end
-            if clock["episode"]:
-                recorder.log_episode_end(clock["episode"], float("nan"))
-            clock["episode"], clock["offset_s"] = episode, clock["offset_s"] + clock["last_s"]
+        # our simulator's reset restarts the vehicle clock: lay its episodes end to end (a real
+        # vehicle's clock, the firmware's included, runs on through the drive back)
+        if obs.time_s < clock["last_s"]:
+            clock["offset_s"] += clock["last_s"]
         clock["step"] += 1
         clock["last_s"] = obs.time_s
         recorder.log_step(clock["step"], episode, clock["offset_s"] + obs.time_s, obs, rudder, obs.reward)
 
+    def episode_end(row: dict[str, Any]) -> None:
+        recorder.log_episode_end(row["episode"], row["mean_abs_d_m"], steps=row["steps"],
+                                 termination=row["termination"], step=clock["step"],
+                                 time_s=clock["offset_s"] + clock["last_s"],
+                                 rudder_travel_deg_s=row["rudder_travel_deg_s"])
+
     try:
         summary = fly(config, policy, master, episodes, run_dir, command="learn --eval",
-                      on_step=record if recorder.enabled else None)
+                      on_step=record if recorder.enabled else None,
+                      on_episode=episode_end if recorder.enabled else None)
     finally:
         recorder.close()
     return {**summary, "checkpoint": str(checkpoint_path), "policy_episode": payload["policy"]["episode"]}

@@ -79,7 +79,18 @@ def test_fly_and_learn_eval_fly_the_exported_policy_as_training_evaluated_it(tra
         assert load_config(run_dir / "config.yaml").path.length_m == 40
         tlog = mavutil.mavlink_connection(str(run_dir / "fly.tlog"))
         assert tlog.recv_match(type="ATTITUDE") is not None  # what the vehicle said, to replay later
-    assert (tmp_path / "eval" / "recording.learner.rrd").stat().st_size > 0
+    # the evaluation's recording ends each episode with its figures, as a training run's does
+    from test_recording import read_rrd, temporal
+
+    rows = read_rrd(tmp_path / "eval" / "recording.learner.rrd")
+    with open(tmp_path / "eval" / "episodes.csv") as f:
+        episodes = list(csv.DictReader(f))
+    ends = [r["TextLog:text"][0] for r in temporal(rows, "/events/learner") if " ended" in r["TextLog:text"][0]]
+    assert ends == [f"episode {e['episode']} ended ({e['termination']}) after {e['steps']} steps mean |d| "
+                    f"{float(e['mean_abs_d_m']):.2f} m rudder travel {float(e['rudder_travel_deg_s']):.1f} deg/s"
+                    for e in episodes]
+    assert [r["Scalars:scalars"][0] for r in temporal(rows, "/plots/tracking_error")] == \
+        pytest.approx([float(e["mean_abs_d_m"]) for e in episodes])
 
 
 def test_fly_imports_neither_torch_nor_rerun_nor_filterpy_nor_the_training_code(trained, tmp_path):
