@@ -514,7 +514,7 @@ def _experiment_parser(sub: Any) -> None:
                         "starts through --firmware; writes firmware.csv and firmware.md in --out")
     _firmware_flags(p, "with --evaluate, each flight drives the firmware as a companion computer would")
     p.add_argument("--speed", type=float, default=3.0, metavar="X",
-                   help="with --evaluate: the firmware's --speedup (default 3; the JSON loop tops out near 3 here)")
+                   help="with --evaluate: the firmware's --speedup (default 3; 10 kept up on 2 cores, docs/firmware.md)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(run=run_experiment)
 

@@ -164,8 +164,8 @@ class Firmware:
 
     physics_rate_hz: int | None = None
     """SITL's SIM_RATE_HZ: servo frames (physics steps) per simulated second; None keeps SITL's
-    1200. ArduRover's own loop runs at 50 Hz (SCHED_LOOP_RATE), so 400 still gives it 8 IMU
-    samples a loop while the JSON loop, whose Python physics is its ceiling, goes ~3x as far."""
+    1200. ArduRover's own loop runs at 50 Hz (SCHED_LOOP_RATE); fewer frames is less of our
+    Python physics per simulated second (docs/firmware.md: at --speedup 10 both kept up here)."""
 
     def learner_overrides(self) -> list[str]:
         """What the learner needs to drive the firmware (before the user's --set, which win)."""
