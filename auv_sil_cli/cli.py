@@ -513,8 +513,9 @@ def _experiment_parser(sub: Any) -> None:
                         "of its first --seeds seeds of --tasks x --agents, and LOS+PID, flown from the evaluation "
                         "starts through --firmware; writes firmware.csv and firmware.md in --out")
     _firmware_flags(p, "with --evaluate, each flight drives the firmware as a companion computer would")
-    p.add_argument("--speed", type=float, default=3.0, metavar="X",
-                   help="with --evaluate: the firmware's --speedup (default 3; 10 kept up on 2 cores, docs/firmware.md)")
+    p.add_argument("--speed", type=float, default=10.0, metavar="X",
+                   help="with --evaluate: the firmware's --speedup (default 10, which 2 cores kept; the firmware is "
+                        "lock-stepped to the physics, so a machine that cannot only runs slower)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p.set_defaults(run=run_experiment)
 
