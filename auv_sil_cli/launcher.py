@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from auv_sil.errors import RuntimeFailure
 from auv_sil.processes import PARENT_ENV, child_env, die_with_parent, free_udp_port  # noqa: F401 (re-exported)
 
 log = logging.getLogger("auv_sil.up")
@@ -35,7 +36,10 @@ sooner could cost the checkpoint."""
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-class ChildFailed(RuntimeError):
+class ChildFailed(RuntimeFailure):
+    """A child of the stack failed to start or died: the command says which and its log's tail
+    (exit 1, no traceback: it is the child's error, and its log has the rest)."""
+
     def __init__(self, name: str, message: str):
         self.name = name
         super().__init__(f"{name}: {message}")

@@ -147,3 +147,21 @@ def test_the_firmware_is_told_its_vehicle_parameters_by_an_absolute_path_and_its
     assert command[command.index("--speedup") + 1] == "10"
     plain = Firmware(Path("/ap/ardurover"), "/ap/rover.parm", 60.0).command(1.0, workdir)
     assert plain[plain.index("--defaults") + 1] == "/ap/rover.parm"  # nothing of ours to add
+
+
+def test_a_firmware_that_dies_while_starting_is_named_with_its_last_words_and_no_traceback(tmp_path):
+    """`up --firmware` with a binary that exits at once: exit 1, which child failed and its log's
+    tail, no traceback (the simulator it started first is stopped)."""
+    broken = tmp_path / "ardurover"
+    broken.write_text("#!/bin/sh\necho 'PANIC: no such board' >&2\nexit 3\n")
+    broken.chmod(0o755)
+    (tmp_path / "a.parm").write_text("")
+    up = [sys.executable, "-m", "auv_sil", "up", "--firmware", str(broken), "--firmware-defaults",
+          str(tmp_path / "a.parm"), "--speed", "3", "--run-dir", str(tmp_path / "run"), "--trainer", "none",
+          "--agent", "dqne", "--episodes", "1"]
+    private = subprocess.run(["unshare", "-n", "true"], capture_output=True).returncode == 0
+    command = ["unshare", "-n", "sh", "-c", "ip link set lo up && exec " + " ".join(up)] if private else up
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert "auv-sil up: firmware: exited with code 3 while starting" in result.stderr
+    assert "PANIC: no such board" in result.stderr and "Traceback" not in result.stderr
