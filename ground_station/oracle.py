@@ -11,7 +11,8 @@ Per step, in this order (parameters: `auv_sil.sections.trainer.TrainerConfig`):
 1. Budget: after `budget_episodes` episodes (counted from the first one seen) the trainer has
    tired and judges nothing more (it still answers: HUMAN_NONE).
 2. Feedback? with probability `feedback_probability` (Advise's L) the trainer judges the step.
-3. Verdict: the right-action test A (the rudder steers the course towards c_d: `oracle_rule`)
+3. Verdict: the right-action test A (the rudder steers the course towards c_d: `oracle_rule`;
+   with the steady rule also: the rudder was not moved while the previous one still steered so)
    gives the sign, the closing test B (|d| shrank since the previous step, or |d| <= on_path_m)
    the strength: A and B +0.8, A only +0.5, B only -0.5, neither -0.8. It is the action that is
    judged; the motion only says how sure the trainer is. (Rudder positive = starboard, which
@@ -106,6 +107,7 @@ class SimulatedTrainer:
         self._first_episode: int | None = None
         self._episode: int | None = None
         self._prev_abs_d: float | None = None
+        self._prev_rudder: float | None = None  # the previous step's rudder, rad (steady rule)
         self._last_stamp: int | None = None
         self._period_ms: int | None = None  # vehicle time between the last two steps
         self._queue: list[tuple[int, int, Judgement]] = []  # (due_ms, order, judgement) heap
@@ -163,6 +165,7 @@ class SimulatedTrainer:
         if self._first_episode is None and episode is not None:
             self._first_episode = episode
         self._prev_abs_d = None
+        self._prev_rudder = None
         self._period_ms = None
 
     def _judge(self, status: Status) -> None:
@@ -172,6 +175,7 @@ class SimulatedTrainer:
             return
         closing = abs(d) <= self.cfg.on_path_m or (self._prev_abs_d is not None and abs(d) < self._prev_abs_d)
         self._prev_abs_d = abs(d)
+        prev_rudder, self._prev_rudder = self._prev_rudder, rudder
         if self.tired:
             self.stats.tired_steps += 1
             return
@@ -180,7 +184,7 @@ class SimulatedTrainer:
         speaks, errs, delay_u = rng.random(), rng.random(), rng.random()
         if speaks >= self.cfg.feedback_probability:
             return
-        right = self.right_action(error, rudder)
+        right = self.right_action(error, rudder, prev_rudder)
         correct = (STRONG if closing else MILD) if right else -(MILD if closing else STRONG)
         reward = -correct if errs < self.cfg.error_rate else correct
         delay = self.delay_s(delay_u, rng)
@@ -191,8 +195,19 @@ class SimulatedTrainer:
         heapq.heappush(self._queue, (due, self._order, judgement))
         self._order += 1
 
-    def right_action(self, course_error: float, rudder: float) -> bool:
-        """Test A: does this rudder (rad, + = starboard) steer the course towards c_d?"""
+    def right_action(self, course_error: float, rudder: float, prev_rudder: float | None = None) -> bool:
+        """Test A: does this rudder (rad, + = starboard) steer the course towards c_d? With the
+        steady rule, also: was it moved only when the previous rudder (rad; None on an episode's
+        first step) would not have passed?"""
+        cfg = self.cfg
+        if cfg.oracle_rule == "steady" and prev_rudder is not None:
+            moved = abs(math.degrees(rudder - prev_rudder)) > cfg.steady_change_deg + 1e-9
+            if moved and self._steers(course_error, prev_rudder):
+                return False
+        return self._steers(course_error, rudder)
+
+    def _steers(self, course_error: float, rudder: float) -> bool:
+        """The rule's test of one rudder on its own (reference, or direction for direction/steady)."""
         cfg = self.cfg
         error_deg, rudder_deg = math.degrees(course_error), math.degrees(rudder)
         if cfg.oracle_rule == "reference":

@@ -73,6 +73,23 @@ def test_oracle_reference_rule_prefers_the_los_p_rudder():
     assert right(r(2), r(0)) and not right(r(2), r(-5))
 
 
+def test_oracle_steady_rule_calls_a_needless_rudder_move_wrong():
+    oracle = SimulatedTrainer(exact(oracle_rule="steady"))
+    # every step judged, in order: the trainer remembers the previous step's rudder
+    assert oracle.judge(status(1000, step=1, d=5.0, error_deg=10, rudder_deg=10)) == 0.5  # first step: direction
+    assert oracle.judge(status(1100, step=2, d=4.0, error_deg=10, rudder_deg=5)) == -0.5  # 10 still steered: moved for nothing
+    assert oracle.judge(status(1200, step=3, d=3.0, error_deg=10, rudder_deg=5)) == 0.8  # held, right way
+    assert oracle.judge(status(1300, step=4, d=2.5, error_deg=-10, rudder_deg=-5)) == 0.8  # 5 now wrong: a move is right
+    assert oracle.judge(status(1400, step=5, d=0.5, error_deg=1, rudder_deg=5)) == -0.5  # on course: -5 was a hold
+    assert oracle.judge(status(1500, step=6, d=0.5, error_deg=1, rudder_deg=5)) == 0.8  # and 5 is one too: held
+    assert oracle.judge(status(1600, step=7, d=0.5, error_deg=20, rudder_deg=-5)) == -0.5  # a move, the wrong way
+    assert oracle.judge(status(1700, step=1, episode=2, d=5.0, error_deg=10, rudder_deg=20)) == 0.5  # new episode: no memory
+    right = oracle.right_action
+    r = math.radians
+    assert right(r(10), r(10), r(10.5))  # within steady_change_deg: a hold
+    assert not right(r(10), r(20), r(10)) and right(r(10), r(20), r(-5))
+
+
 def test_oracle_statistics_match_its_parameters():
     cfg = TrainerConfig(feedback_probability=0.3, error_rate=0.2, seed=5)
     oracle = SimulatedTrainer(cfg)
