@@ -12,7 +12,7 @@ Per step, in this order (parameters: `auv_sil.sections.trainer.TrainerConfig`):
    tired and judges nothing more (it still answers: HUMAN_NONE).
 2. Feedback? with probability `feedback_probability` (Advise's L) the trainer judges the step.
 3. Verdict: the right-action test A (the rudder steers the course towards c_d: `oracle_rule`;
-   with the steady rule also: the rudder was not moved while the previous one still steered so)
+   with `steady_rudder` also: the rudder was not moved while the previous one would have passed)
    gives the sign, the closing test B (|d| shrank since the previous step, or |d| <= on_path_m)
    the strength: A and B +0.8, A only +0.5, B only -0.5, neither -0.8. It is the action that is
    judged; the motion only says how sure the trainer is. (Rudder positive = starboard, which
@@ -196,18 +196,18 @@ class SimulatedTrainer:
         self._order += 1
 
     def right_action(self, course_error: float, rudder: float, prev_rudder: float | None = None) -> bool:
-        """Test A: does this rudder (rad, + = starboard) steer the course towards c_d? With the
-        steady rule, also: was it moved only when the previous rudder (rad; None on an episode's
-        first step) would not have passed?"""
+        """Test A: does this rudder (rad, + = starboard) steer the course towards c_d? With
+        steady_rudder, also: was it moved only when the previous rudder (rad; None on an
+        episode's first step) would not have passed?"""
         cfg = self.cfg
-        if cfg.oracle_rule == "steady" and prev_rudder is not None:
+        if cfg.steady_rudder and prev_rudder is not None:
             moved = abs(math.degrees(rudder - prev_rudder)) > cfg.steady_change_deg + 1e-9
             if moved and self._steers(course_error, prev_rudder):
                 return False
         return self._steers(course_error, rudder)
 
     def _steers(self, course_error: float, rudder: float) -> bool:
-        """The rule's test of one rudder on its own (reference, or direction for direction/steady)."""
+        """oracle_rule's test of one rudder on its own."""
         cfg = self.cfg
         error_deg, rudder_deg = math.degrees(course_error), math.degrees(rudder)
         if cfg.oracle_rule == "reference":

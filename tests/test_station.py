@@ -73,8 +73,8 @@ def test_oracle_reference_rule_prefers_the_los_p_rudder():
     assert right(r(2), r(0)) and not right(r(2), r(-5))
 
 
-def test_oracle_steady_rule_calls_a_needless_rudder_move_wrong():
-    oracle = SimulatedTrainer(exact(oracle_rule="steady"))
+def test_oracle_steady_rudder_calls_a_needless_rudder_move_wrong():
+    oracle = SimulatedTrainer(exact(steady_rudder=True))
     # every step judged, in order: the trainer remembers the previous step's rudder
     assert oracle.judge(status(1000, step=1, d=5.0, error_deg=10, rudder_deg=10)) == 0.5  # first step: direction
     assert oracle.judge(status(1100, step=2, d=4.0, error_deg=10, rudder_deg=5)) == -0.5  # 10 still steered: moved for nothing
@@ -88,6 +88,9 @@ def test_oracle_steady_rule_calls_a_needless_rudder_move_wrong():
     r = math.radians
     assert right(r(10), r(10), r(10.5))  # within steady_change_deg: a hold
     assert not right(r(10), r(20), r(10)) and right(r(10), r(20), r(-5))
+    reference = SimulatedTrainer(exact(oracle_rule="reference", steady_rudder=True)).right_action
+    assert not reference(r(9), r(10), r(5)) and reference(r(9), r(10), r(0))  # 5 was within 5 deg of 9
+    assert reference(r(12), r(10), r(10)) and not reference(r(12), r(20), r(20))
 
 
 def test_oracle_statistics_match_its_parameters():

@@ -4,8 +4,8 @@ The simulated trainer (`ground_station/oracle.py`) judges each learner status it
 tests decide the verdict; the first decides its sign, the second its strength:
 
 * right action (A): the rudder steers the course towards the desired course c_d
-  (`oracle_rule`: ``direction`` = the rudder's sign, ``reference`` = close to a LOS-P rudder,
-  ``steady`` = the rudder's sign, and no needless move of the rudder);
+  (`oracle_rule`: ``direction`` = the rudder's sign, ``reference`` = close to a LOS-P rudder;
+  with `steady_rudder`, also no needless move of the rudder);
 * closing (B): |d| shrank since the previous step, or the AUV is within `on_path_m` of the path.
 
     A and B: +0.8    A only: +0.5    B only: -0.5    neither: -0.8
@@ -50,16 +50,17 @@ class TrainerConfig:
     error_rate: float = 0.1
     """Probability that a given feedback has the wrong sign (+0.8 <-> -0.8, +0.5 <-> -0.5);
     1 - Advise's C, SABL's flip rate eps. 0.1 as in the calibration prototype."""
-    oracle_rule: Literal["direction", "reference", "steady"] = "direction"
+    oracle_rule: Literal["direction", "reference"] = "direction"
     """How the trainer decides that the action is right. direction: the rudder turns the course
     towards c_d (same sign as the course error c_d - c), or, within `course_deadband_deg` of c_d,
     the rudder is near neutral (|rudder| <= hold_rudder_deg) -- what a human sees on a display.
     reference: the rudder is within `reference_tolerance_deg` of the LOS-P rudder
     clip(reference_gain * (c_d - c), +-reference_limit_deg) -- the snapped LOS-P labeller of the
-    REFERENCE.md prototype; it prefers one rudder size, so DQNH imitates a proportional law.
-    steady: direction, and a rudder moved (more than steady_change_deg since the previous step)
-    while the previous rudder would still have passed the direction test is wrong -- the
-    helmsman's "leave it alone": direction alone cannot tell a rudder flipping between right
+    REFERENCE.md prototype; it prefers one rudder size, so DQNH imitates a proportional law."""
+    steady_rudder: bool = False
+    """Also judge the rudder's motion, the helmsman's "leave it alone": a rudder moved (more than
+    steady_change_deg since the previous step) while the previous rudder would still have passed
+    oracle_rule's test is wrong. Without it neither rule tells a rudder flipping between right
     answers from one that holds (issue 30)."""
     course_deadband_deg: float = 3.0
     """direction rule: a course error this small counts as on course (about the heading noise
@@ -68,7 +69,7 @@ class TrainerConfig:
     """direction rule: on course, a rudder up to this size counts as holding (the smallest
     non-zero action of the default action set)."""
     steady_change_deg: float = 1.0
-    """steady rule: a rudder that moved more than this since the previous step has been moved
+    """steady_rudder: a rudder that moved more than this since the previous step has been moved
     (below the smallest gap of the default actions, 5 deg; above the commanded rudder's float
     noise)."""
     reference_gain: float = 1.0
