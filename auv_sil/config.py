@@ -225,13 +225,19 @@ def load_config_text(text: str | None, source: str, overrides: list[str] | tuple
 
 
 def _with_preset_state(built: dict[str, Any]) -> dict[str, Any]:
-    """guidance.extended_state from agent.preset where the config leaves it unset: the one
-    preset-controlled key outside the agent section (the bridge builds the state)."""
-    from auv_sil.sections.agent import EXTENDED_STATE
+    """The preset-controlled keys outside the agent section, from agent.preset where the config
+    leaves them unset: guidance.extended_state (the bridge builds the state) and the simulated
+    trainer's rule (the station judges)."""
+    from auv_sil.sections.agent import EXTENDED_STATE, TRAINER_PRESETS
 
+    preset = built["agent"].preset
     guidance = built["guidance"]
     if guidance.extended_state is None:
-        built["guidance"] = dataclasses.replace(guidance, extended_state=EXTENDED_STATE[built["agent"].preset])
+        built["guidance"] = dataclasses.replace(guidance, extended_state=EXTENDED_STATE[preset])
+    trainer = built["trainer"]
+    unset = {key: value for key, value in TRAINER_PRESETS[preset].items() if getattr(trainer, key) is None}
+    if unset:
+        built["trainer"] = dataclasses.replace(trainer, **unset)
     return built
 
 

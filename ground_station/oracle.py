@@ -210,7 +210,7 @@ class SimulatedTrainer:
         """oracle_rule's test of one rudder on its own."""
         cfg = self.cfg
         error_deg, rudder_deg = math.degrees(course_error), math.degrees(rudder)
-        if cfg.oracle_rule == "reference":
+        if cfg.oracle_rule == "reference":  # None (a TrainerConfig built by hand): direction
             limit = cfg.reference_limit_deg
             target = max(-limit, min(limit, cfg.reference_gain * error_deg))
             return abs(rudder_deg - target) <= cfg.reference_tolerance_deg + 1e-9

@@ -39,6 +39,15 @@ def test_paper_preset_is_the_papers_dqn_over_the_papers_state():
     np.testing.assert_array_equal(agent.network_input([10.0, 1.0]), [10.0, 1.0])  # raw SI
 
 
+def test_the_preset_sets_what_the_simulated_trainer_judges():
+    """The paper's trainer judges the rudder's direction; improved's its size and its moves."""
+    paper, improved = (load_config(LINE, [f"agent.preset={p}"]).trainer for p in ("paper", "improved"))
+    assert (paper.oracle_rule, paper.steady_rudder) == ("direction", False)
+    assert (improved.oracle_rule, improved.steady_rudder) == ("reference", True)
+    explicit = load_config(LINE, ["trainer.oracle_rule=direction", "trainer.steady_rudder=false"]).trainer
+    assert (explicit.oracle_rule, explicit.steady_rudder) == ("direction", False)
+
+
 @pytest.mark.parametrize("preset", ["paper", "improved"])
 def test_an_explicit_key_wins_over_the_preset(preset):
     config = load_config(LINE, [f"agent.preset={preset}", "guidance.extended_state=true",

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from auv_sil import feedback
+from auv_sil.config import load_config
 from auv_sil.sections.trainer import TrainerConfig
 from conftest import Proc, client, free_udp_port, wait_for
 from ground_station.oracle import SimulatedTrainer
@@ -248,8 +249,10 @@ def test_simulated_trainer_answers_every_step_once_reproducibly(tmp_path):
     assert [a[0] for a in first] == [s.time_boot_ms for s in statuses]  # each step, once, in order
     second, _ = play_lockstep_learner(tmp_path, 7, statuses)
     assert second == first
-    # what crossed the wire is exactly the oracle's answer
-    oracle = SimulatedTrainer(TrainerConfig(seed=7, feedback_probability=0.5, error_rate=0.1))
+    # what crossed the wire is exactly the oracle's answer, with the rule the default preset gives it
+    trainer = load_config(None, ["trainer.seed=7", "trainer.feedback_probability=0.5", "trainer.error_rate=0.1"]).trainer
+    assert (trainer.oracle_rule, trainer.steady_rudder) == ("reference", True)
+    oracle = SimulatedTrainer(trainer)
     expected = [(s.time_boot_ms, *((feedback.HUMAN_REWARD, r) if (r := oracle.judge(s)) is not None
                                    else (feedback.HUMAN_NONE, 0.0))) for s in statuses]
     assert first == expected

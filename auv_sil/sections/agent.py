@@ -2,8 +2,9 @@
 
 Some fields are set by a *preset* unless given explicitly: they default to None, meaning "from
 the preset". `AgentConfig.resolved()` is the one place that fills them in; the agent only ever
-reads a resolved config. The preset also picks the RL state (`guidance.extended_state`, filled in
-by the config loader, `auv_sil.config.load_config`).
+reads a resolved config. The preset also picks the RL state (`guidance.extended_state`) and the
+simulated trainer's rule (`trainer.oracle_rule`, `trainer.steady_rudder`), filled in by the config
+loader, `auv_sil.config.load_config`.
 
     field                 paper        improved
     loss                  mse          huber (delta 1)
@@ -24,6 +25,8 @@ by the config loader, `auv_sil.config.load_config`).
     greedy_hysteresis     0            0      (greedy flights keep the previous action when near)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
+    trainer.oracle_rule   direction    reference  (the simulated trainer's test of the rudder)
+    trainer.steady_rudder false        true   (and a needless rudder move is wrong)
 
 paper is Mnih et al. 2015 as the paper describes it, over the paper's state; improved is ours
 (docs/results/README.md: what each change buys, measured on seeds 100-104).
@@ -71,6 +74,15 @@ sinusoid DQNH was still learning it at the end of the budget; docs/results)."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
+
+TRAINER_PRESETS: dict[str, dict[str, object]] = {
+    "paper": {"oracle_rule": "direction", "steady_rudder": False},
+    "improved": {"oracle_rule": "reference", "steady_rudder": True},
+}
+"""The simulated trainer's rule per preset, where the config leaves it unset: what the trainer is
+asked to judge is part of the training protocol. The paper's trainer judges the rudder's
+direction; improved's judges its size (near the LOS-P rudder) and calls a needless move wrong,
+which is what calmed DQNH's and DQNHE's rudder (docs/results, "The rudder")."""
 
 REWARD_SOURCES: dict[str, str] = {"dqne": "env", "dqnh": "human", "dqnhe": "both"}
 """Which replay reward column(s) each agent kind learns from (both: env + human, summed)."""

@@ -50,18 +50,21 @@ class TrainerConfig:
     error_rate: float = 0.1
     """Probability that a given feedback has the wrong sign (+0.8 <-> -0.8, +0.5 <-> -0.5);
     1 - Advise's C, SABL's flip rate eps. 0.1 as in the calibration prototype."""
-    oracle_rule: Literal["direction", "reference"] = "direction"
-    """How the trainer decides that the action is right. direction: the rudder turns the course
+    oracle_rule: Literal["direction", "reference"] | None = None
+    """How the trainer decides that the action is right; None: from agent.preset (paper:
+    direction; improved: reference), filled in by the config loader (`auv_sil.config`), and
+    direction where a TrainerConfig is built by hand. direction: the rudder turns the course
     towards c_d (same sign as the course error c_d - c), or, within `course_deadband_deg` of c_d,
     the rudder is near neutral (|rudder| <= hold_rudder_deg) -- what a human sees on a display.
     reference: the rudder is within `reference_tolerance_deg` of the LOS-P rudder
     clip(reference_gain * (c_d - c), +-reference_limit_deg) -- the snapped LOS-P labeller of the
     REFERENCE.md prototype; it prefers one rudder size, so DQNH imitates a proportional law."""
-    steady_rudder: bool = False
+    steady_rudder: bool | None = None
     """Also judge the rudder's motion, the helmsman's "leave it alone": a rudder moved (more than
     steady_change_deg since the previous step) while the previous rudder would still have passed
     oracle_rule's test is wrong. Without it neither rule tells a rudder flipping between right
-    answers from one that holds (issue 30)."""
+    answers from one that holds (issue 30). None: from agent.preset (paper: false; improved:
+    true), false where a TrainerConfig is built by hand."""
     course_deadband_deg: float = 3.0
     """direction rule: a course error this small counts as on course (about the heading noise
     plus the course jitter of one step, so the trainer does not demand turns it cannot see)."""
