@@ -20,9 +20,10 @@ loader, `auv_sil.config.load_config`.
     gamma                 0.95         0.95   (DQNH 0.98, KIND_PRESETS)
     learning_rate         1e-3         1e-3   (DQNH 5e-4, KIND_PRESETS)
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
-    rudder_change_cost    0            2      (reward per rad of rudder moved; DQNH and DQNHE 0,
-                                               KIND_PRESETS: with it they lost their sinusoid bar)
-    greedy_hysteresis     0            0      (greedy flights keep the previous action when near)
+    rudder_change_cost    0            2      (reward per rad of rudder moved; DQNH 0, DQNHE 1,
+                                               KIND_PRESETS)
+    greedy_hysteresis     0            0      (greedy flights keep the previous action when near;
+                                               DQNH 0.2, DQNHE 0.1, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
     trainer.oracle_rule   direction    reference  (the simulated trainer's test of the rudder)
@@ -57,8 +58,10 @@ PRESETS: dict[str, dict[str, object]] = {
 KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
     "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True,
-                          "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0},
-                 "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 0.0}},
+                          "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0,
+                          "greedy_hysteresis": 0.2},
+                 "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 1.0,
+                           "greedy_hysteresis": 0.1}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
 agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
@@ -70,7 +73,11 @@ path, which pays over the next seconds), learns from the steps the trainer judge
 takes half the Adam step (the verdicts are a noisy target: with half the step its greedy
 action changes on fewer states between evaluations) twice per step (two gradient steps per
 update: what tells 5 deg of rudder from 20 in a bend is the trainer's thin closing signal, and
-sinusoid DQNH was still learning it at the end of the budget; docs/results)."""
+sinusoid DQNH was still learning it at the end of the budget; docs/results). With the improved
+trainer (TRAINER_PRESETS: it judges the rudder's size and calls a needless move wrong) the agents
+that learn from it fly with hysteresis on the greedy choice, DQNHE also with a rudder cost of 1
+per rad: on the tuning seeds that calmed their rudder 2-5x at the same tracking, and a cost of 2
+slowed DQNHE's convergence on the line past its bar (docs/results, "The rudder")."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
