@@ -25,12 +25,15 @@ from __future__ import annotations
 import collections
 import importlib
 import os
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MAVLINK_DIALECT", "common")  # standard messages only (no custom dialect)
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from pymavlink.generator.mavcrc import x25crc  # noqa: E402  (fastcrc's C CRC, a pymavlink dependency)
 
 from auv_sil.connection import connection_problem  # noqa: E402
 
@@ -42,7 +45,8 @@ PWM_RELEASE = 0  # RC_CHANNELS_OVERRIDE: hand the channel back to the RC receive
 MANUAL_CONTROL_INVALID = 0x7FFF  # MANUAL_CONTROL: axis not used
 
 __all__ = ["mavutil", "mavlink", "MAV_CMD_SIM_STEP", "MAV_CMD_SIM_RESET", "PWM_IGNORE",
-           "PWM_RELEASE", "MANUAL_CONTROL_INVALID", "encoder", "connect", "pack", "read_messages"]
+           "PWM_RELEASE", "MANUAL_CONTROL_INVALID", "encoder", "connect", "pack", "pack_named_floats",
+           "read_messages"]
 
 
 def pack(mav: mavlink.MAVLink, msg) -> bytes:
@@ -51,6 +55,31 @@ def pack(mav: mavlink.MAVLink, msg) -> bytes:
     frame = msg.pack(mav)
     mav.seq = (mav.seq + 1) % 256
     return frame
+
+
+_NAMED_VALUE_FLOAT = struct.Struct("<If10s")  # time_boot_ms, value, name: the wire order
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
+_NAMED_VALUE_FLOAT_CRC_EXTRA = bytes([mavlink.MAVLink_named_value_float_message.crc_extra])
+
+
+def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str, float]) -> bytes:
+    """NAMED_VALUE_FLOAT frames of `values` (name -> value), one after another, as `pack` of each
+    would write them, byte for byte, in a fifth of pymavlink's time (the learner's status is a
+    dozen of them every step). With signing on, pymavlink packs them (it signs)."""
+    if mav.signing.sign_outgoing:
+        return b"".join(pack(mav, mavlink.MAVLink_named_value_float_message(time_boot_ms, name.encode(), float(value)))
+                        for name, value in values.items())
+    frames = []
+    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    msgid = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+    for name, value in values.items():
+        payload = _NAMED_VALUE_FLOAT.pack(time_boot_ms, value, name.encode()).rstrip(b"\0") or b"\0"  # v2 trims zeros
+        header = _V2_HEADER.pack(253, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+        crc = x25crc(header[1:] + payload + _NAMED_VALUE_FLOAT_CRC_EXTRA).crc
+        frames.append(header + payload + struct.pack("<H", crc))
+        seq = (seq + 1) % 256
+    mav.seq = seq
+    return b"".join(frames)
 
 
 def companion_heartbeat() -> mavlink.MAVLink_heartbeat_message:

@@ -26,7 +26,7 @@ from typing import Any
 
 from auv_sil import feedback
 from auv_sil import signing
-from auv_sil.mav import companion_heartbeat, connect, mavlink, pack, read_messages
+from auv_sil.mav import companion_heartbeat, connect, mavlink, pack, pack_named_floats, read_messages
 from auv_sil.signing import load_key
 from auv_sil.sections.trainer import TrainerConfig
 
@@ -171,9 +171,7 @@ class StationLink:
         """Publish a step's status stamped with its vehicle time (time_boot_ms), all its
         NAMED_VALUE_FLOATs in one datagram: one sendto and one wake-up of the station per step
         instead of ten (MAVLink parsers read a datagram as a byte stream of frames)."""
-        self.conn.write(b"".join(
-            pack(self.mav, mavlink.MAVLink_named_value_float_message(stamp_ms, name.encode(), float(value)))
-            for name, value in values.items()))
+        self.conn.write(pack_named_floats(self.mav, stamp_ms, values))
 
     def wait_heard(self, timeout_s: float) -> bool:
         """Wait until the station has said something (a udpin endpoint cannot send before)."""
