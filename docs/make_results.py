@@ -462,15 +462,32 @@ def fill_results(name: str, text: str) -> None:
     fill(holder, name, text)
 
 
-def firmware_results(out: Path) -> None:
-    """The sweep's policies judged through the firmware (`auv-sil experiment --evaluate`)."""
-    table_file, csv_file = out / "firmware.md", out / "firmware.csv"
-    if not table_file.is_file() or not csv_file.is_file():
-        raise SystemExit(f"--firmware {out}: no firmware.md and firmware.csv there (an `experiment --evaluate` --out)")
+def firmware_results(outs: list[Path]) -> None:
+    """Sweeps' policies judged through the firmware (`auv-sil experiment --evaluate` --outs),
+    merged cell by cell: a later evaluation's (task, agent) rows over an earlier's, e.g. the
+    agents evaluated again after their preset changed over the others' earlier flights (one
+    physics world per task: the runs' configs differ in their agents only)."""
+    import csv
+
+    from auv_sil_cli.firmware_eval import firmware_table
+
+    cells: dict[tuple[str, str], list[dict[str, str]]] = {}
+    for out in outs:
+        csv_file = out / "firmware.csv"
+        if not csv_file.is_file():
+            raise SystemExit(f"--firmware {out}: no firmware.csv there (an `experiment --evaluate` --out)")
+        rows = list(csv.DictReader(csv_file.open()))
+        for key in dict.fromkeys((r["task"], r["agent"]) for r in rows):
+            cells[key] = [r for r in rows if (r["task"], r["agent"]) == key]
+    order = [(t, a) for t in TASKS for a in ("los-pid", *AGENTS) if (t, a) in cells]
+    rows = [row for key in order for row in cells[key]]
+    table = firmware_table(rows)
     (RESULTS / "firmware").mkdir(exist_ok=True)
-    shutil.copy(csv_file, RESULTS / "firmware" / "firmware.csv")
-    shutil.copy(table_file, RESULTS / "firmware" / "firmware.md")
-    table = table_file.read_text()
+    with open(RESULTS / "firmware" / "firmware.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (RESULTS / "firmware" / "firmware.md").write_text(table + "\n")
     for page in (REPO / "docs" / "firmware.md", REPO / "README.md"):
         fill(page, "firmware", table)
     fill_results("firmware", table)
@@ -493,13 +510,13 @@ def main() -> None:
                         "results page (default probes; another name keeps the probes table as it is)")
     parser.add_argument("--keep", action="append", default=[], metavar="LABEL=SOURCE[,SOURCE...]",
                         help="runs with policy selection, judged by each keep rule (repeatable; with --improved)")
-    parser.add_argument("--firmware", type=Path, metavar="DIR",
-                        help="an `experiment --evaluate ... --firmware` --out: its firmware.csv and firmware.md into "
-                        "docs/results/firmware/ and its table between the <!-- firmware --> markers of "
-                        "docs/firmware.md, docs/results and README.md")
+    parser.add_argument("--firmware", metavar="DIR[,DIR...]",
+                        help="`experiment --evaluate ... --firmware` --outs, merged cell by cell (a later one's "
+                        "(task, agent) over an earlier's): their flights into docs/results/firmware/ and the table "
+                        "between the <!-- firmware --> markers of docs/firmware.md, docs/results and README.md")
     args = parser.parse_args()
     if args.firmware is not None:
-        firmware_results(args.firmware)
+        firmware_results([Path(d) for d in args.firmware.split(",")])
         if args.improved is None and not args.probe:
             return
     keeps: dict[str, tuple[Path, ...]] = {}
