@@ -15,7 +15,7 @@ oracle in tests/test_dqn.py, which checks the numpy update against torch's autog
 The caller (the training loop) owns the environment:
 
     agent = DQNAgent(config.agent, state_dim=2)
-    agent.begin_episode(episode)            # at each episode's start: the Adam step's schedule
+    agent.begin_episode(episode)            # at each episode's start: the Adam step's and rudder cost's schedules
     action = agent.act(state, agent.epsilon_for_episode(episode))
     ... send agent.rudder_angle_rad(action), wait for the next state and reward ...
     transition_id = agent.observe(state, action, env_reward, next_state, terminated)
@@ -203,6 +203,7 @@ class DQNAgent:
         self._batch_offsets = np.arange(cfg.batch_size) * self.n_actions  # row starts in a flattened (batch, n_actions)
 
         self.steps = 0  # transitions observed
+        self.rudder_change_cost = cfg.rudder_change_cost  # this episode's, per rad (begin_episode)
         self.updates = 0  # gradient steps taken
         self.last_q_mean: float | None = None  # mean Q(s, a) of the last batch, for charts
 
@@ -256,13 +257,17 @@ class DQNAgent:
         return _linear_schedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay_episodes, episode)
 
     def begin_episode(self, episode: int) -> None:
-        """Set the Adam step for training episode `episode` (from 0): linear from learning_rate to
-        learning_rate_end over learning_rate_decay_episodes (constant without an end). Worked out
-        from the episode alone, so a resumed run steps exactly as an unbroken one."""
+        """Set the Adam step and the rudder cost for training episode `episode` (from 0): each
+        linear from its start (learning_rate, rudder_change_cost) to its end (learning_rate_end,
+        rudder_change_cost_end) over its episodes, constant without an end. Worked out from the
+        episode alone, so a resumed run steps exactly as an unbroken one."""
         cfg = self.cfg
         end = cfg.learning_rate if cfg.learning_rate_end is None else cfg.learning_rate_end
         self.optimizer.learning_rate = _linear_schedule(cfg.learning_rate, end, cfg.learning_rate_decay_episodes,
                                                         episode)
+        end = cfg.rudder_change_cost if cfg.rudder_change_cost_end is None else cfg.rudder_change_cost_end
+        self.rudder_change_cost = _linear_schedule(cfg.rudder_change_cost, end,
+                                                   cfg.rudder_change_cost_ramp_episodes, episode)
 
     # ---- learning -------------------------------------------------------------------------
 
@@ -270,10 +275,10 @@ class DQNAgent:
                 human_reward: float = 0.0, rudder_change_rad: float = 0.0) -> int:
         """Store a transition and count the step; return its transition_id (for late human
         reward). `done` means terminated; pass False on a step-cap truncation. The rudder cost
-        (cfg.rudder_change_cost x rudder_change_rad) goes, once, into the reward this kind learns
+        (this episode's rudder_change_cost x rudder_change_rad) goes, once, into the reward this kind learns
         from: the env column (DQNE, DQNHE), or the human column (DQNH), where it is no verdict."""
         self.steps += 1
-        cost = self.cfg.rudder_change_cost * abs(rudder_change_rad)
+        cost = self.rudder_change_cost * abs(rudder_change_rad)
         if cost and self.reward_source == "human":
             return self.replay.add(state, action, env_reward, next_state, done, human_reward - cost,
                                    judged=human_reward != 0.0)

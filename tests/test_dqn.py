@@ -420,6 +420,8 @@ def test_defaults():
     ("agent.learning_rate=0", "agent.learning_rate"),
     ("agent.learning_rate_end=0", "agent.learning_rate_end"),
     ("agent.learning_rate_decay_episodes=-1", "agent.learning_rate_decay_episodes"),
+    ("agent.rudder_change_cost_end=-1", "agent.rudder_change_cost_end"),
+    ("agent.rudder_change_cost_ramp_episodes=-1", "agent.rudder_change_cost_ramp_episodes"),
     ("agent.train_every=0", "agent.train_every"),
     ("agent.target_update_steps=0", "agent.target_update_steps"),
     ("agent.max_grad_norm=-1", "agent.max_grad_norm"),
@@ -488,3 +490,16 @@ def test_the_rudder_cost_goes_once_into_the_reward_each_kind_learns_from(kind):
     replay.add_human_reward(tid, 1.0)
     assert replay.judged[slot]
     assert float(replay.rewards_of(np.array([slot]), agent.reward_source)[0]) == pytest.approx(expected + (kind != "dqne"), abs=1e-6)
+
+
+def test_a_ramped_rudder_cost_charges_each_transition_the_cost_of_its_episode():
+    cfg = load_config(overrides=["agent.kind=dqne", "agent.rudder_change_cost=0", "agent.rudder_change_cost_end=2",
+                                 "agent.rudder_change_cost_ramp_episodes=10"]).agent.resolved()
+    agent = DQNAgent(cfg, state_dim=4)
+    state, learned = np.zeros(4, np.float32), []
+    for episode in (0, 5, 10, 25):
+        agent.begin_episode(episode)
+        tid = agent.observe(state, 3, 0.3, state, False, rudder_change_rad=0.1)
+        learned.append(float(agent.replay.rewards_of(np.array([tid % agent.replay.capacity]), "env")[0]))
+    # 0.1 rad moved at a cost of 0, 1, 2 and (the ramp over) 2 per rad
+    assert learned == pytest.approx([0.3, 0.2, 0.1, 0.1], abs=1e-6)

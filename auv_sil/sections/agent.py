@@ -198,6 +198,14 @@ class AgentConfig:
     greedy rudder flips every step; with the rudder in the state (extended_state) the agent can
     learn to hold it. The R reported (env_return, the figures) stays the paper's. None: from the
     preset."""
+    rudder_change_cost_end: float | None = None
+    """The rudder cost from episode rudder_change_cost_ramp_episodes on, reached linearly from
+    rudder_change_cost (each transition keeps the cost of the episode it was flown in); None:
+    rudder_change_cost throughout. A cost from the first episode slows learning to track (the
+    agent learns first to hold the rudder); ramped in, the agent tracks first and calms after."""
+    rudder_change_cost_ramp_episodes: int = 10
+    """Training episodes over which the rudder cost goes from rudder_change_cost to
+    rudder_change_cost_end."""
     greedy_hysteresis: float | None = None
     """Greedy flights (evaluation, policy selection, learn --eval, fly, the Lua script) keep the
     previous action unless the greedy one beats it by more than this fraction of the Q spread
@@ -253,6 +261,10 @@ class AgentConfig:
         require(self.max_grad_norm is None or self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0: off)")
         require(self.rudder_change_cost is None or self.rudder_change_cost >= 0, "rudder_change_cost",
                 f"must be >= 0, got {self.rudder_change_cost}")
+        require(self.rudder_change_cost_end is None or self.rudder_change_cost_end >= 0, "rudder_change_cost_end",
+                f"must be >= 0, got {self.rudder_change_cost_end}")
+        require(self.rudder_change_cost_ramp_episodes >= 0, "rudder_change_cost_ramp_episodes",
+                f"must be >= 0, got {self.rudder_change_cost_ramp_episodes}")
         require(self.greedy_hysteresis is None or 0 <= self.greedy_hysteresis < 1, "greedy_hysteresis",
                 f"must be in [0, 1), got {self.greedy_hysteresis}")
         window = self.human_delay_window_s
