@@ -65,6 +65,9 @@ the newest_ columns its evaluation from the same starts as eval_, when the polic
 network (else blank: eval_ is the newest's): exactly what the run would report without
 selection, whose training it leaves unchanged (no status goes to the station in greedy
 episodes; the station link is kept alive through them). selection_steps counts both.
+The _steps columns count the steps flown: a selection stops at the first start its network loses
+(selection_terminations then lists the starts flown), and on a lockstep simulator a kept policy
+unchanged since the previous evaluation is not flown again (eval_steps 0, the figures as before).
 policy_change: the fraction of recent states (every 5th of the last 10,000 stored: where the
 current policy goes) whose greedy action under the newest network differs from the previous
 evaluation's (blank at the first evaluation and after a resume): how much training moved the
@@ -113,6 +116,7 @@ class Learner:
         self.policy_episode: int | None = None  # the kept policy's episode (None: the newest network)
         self.policy_params: Any = None  # its network, with policy selection
         self.policy_selection_d: float | None = None  # its mean |d| from the selection starts (None: unknown)
+        self.policy_evaluation: tuple[int, dict[str, Any]] | None = None  # (policy episode, its evaluation)
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
@@ -267,7 +271,7 @@ class Learner:
         try:
             selection = self._select_policy()
             newest_is_policy = self.judged_episode == self.episode
-            judged = self._evaluation(self.agent.params if newest_is_policy else self.policy_params)
+            judged = self._policy_evaluation(self.agent.params if newest_is_policy else self.policy_params)
             newest = {} if newest_is_policy else self._evaluation(self.agent.params)
         finally:
             if self.station is not None:
@@ -293,6 +297,18 @@ class Learner:
         """The episode whose network is the policy now: the kept one's, else the newest's."""
         return self.episode if self.policy_episode is None else self.policy_episode
 
+    def _policy_evaluation(self, params: Any) -> dict[str, Any]:
+        """The policy's evaluation. On a lockstep simulator a kept policy unchanged since the
+        previous evaluation is not flown again: the starts, noise seeds and simulator steps are
+        fixed, so it would fly them the same (it did, in all 95 repeats of a 40-run sweep before
+        this); the figures are the previous ones, with 0 steps flown. A real vehicle flies it."""
+        cached = self.policy_evaluation
+        if self.bridge.lockstep and cached is not None and cached[0] == self.judged_episode:
+            return {**cached[1], "steps": 0}
+        judged = self._evaluation(params)
+        self.policy_evaluation = (self.judged_episode, judged)
+        return judged
+
     def _evaluation(self, params: Any) -> dict[str, Any]:
         """The greedy episodes of `params` from the fixed evaluation starts, summed up."""
         poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
@@ -306,7 +322,7 @@ class Learner:
         if not count:
             return {"selection_mean_abs_d_m": "", "selection_terminations": "", "selection_steps": ""}
         poses = selection_start_poses(self.bridge.path, self.config.episode, count)
-        flown = self._fly_greedy(poses, SELECTION_NOISE_SEED, self.agent.params)
+        flown = self._fly_greedy(poses, SELECTION_NOISE_SEED, self.agent.params, stop_at_lost=True)
         if becomes_policy(flown["terminations"], flown["mean_abs_d_m"], self.policy_selection_d,
                           self.agent.cfg.policy_selection_keep):
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
@@ -316,12 +332,17 @@ class Learner:
         return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],
                 "selection_steps": flown["steps"]}
 
-    def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any) -> dict[str, Any]:
+    def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any, stop_at_lost: bool = False) -> dict[str, Any]:
         """Greedy episodes of `params` from `poses` (the i-th, from 1, with noise seed
-        noise_seed + i), summed up: mean of the mean |d|s, RMS, terminations, steps."""
-        results = [greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params,
-                                  self._station_while_evaluating)
-                   for i, pose in enumerate(poses, start=1)]
+        noise_seed + i), summed up: mean of the mean |d|s, RMS, terminations, steps. stop_at_lost:
+        the starts after the first episode that does not reach the path end are not flown (policy
+        selection: such a network is not kept, by either keep rule, whatever the rest would say)."""
+        results = []
+        for i, pose in enumerate(poses, start=1):
+            results.append(greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params,
+                                          self._station_while_evaluating))
+            if stop_at_lost and results[-1]["termination"] != "path_end":
+                break
         return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
                 # episodes without ground truth (a real vehicle) have no RMS: leave them out, never count them as 0 m
                 "rms_cross_track_m": _mean_or_blank([r["rms_cross_track_m"] for r in results]),

@@ -85,20 +85,27 @@ SELECTION = ["--set", "agent.policy_selection_starts=2", "--set", "episode.eval_
 def test_policy_selection_keeps_the_newest_network_that_loses_no_selection_start(tmp_path, sim):
     run_dir = tmp_path / "run"
     summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir), *SELECTION))
-    out = summary_of(learn(tmp_path, sim, "--episodes", "2", "--resume", str(run_dir), "--set", "episode.max_steps=5"))
-    first, second = evaluations(run_dir)
+    out = summary_of(learn(tmp_path, sim, "--episodes", "3", "--resume", str(run_dir), "--set", "episode.max_steps=5"))
+    first, second, third = evaluations(run_dir)
     assert first["selection_terminations"] == "path_end path_end" and first["policy_episode"] == "1"
-    # the newest network lost both selection starts: the evaluation judges episode 1's network
-    assert second["selection_terminations"] == "step_limit step_limit" and second["policy_episode"] == "1"
-    assert int(second["selection_steps"]) == 20 and out["policy_episode"] == 1  # 2 starts, then the newest's evaluation
+    # the newest network lost its first selection start, so the second was not flown: the
+    # evaluation judges episode 1's network
+    assert second["selection_terminations"] == "step_limit" and second["policy_episode"] == "1"
+    assert int(second["selection_steps"]) == 15 and out["policy_episode"] == 1  # 1 start, then the newest's evaluation
     assert second["newest_terminations"] == "step_limit step_limit" and first["newest_terminations"] == ""
+    # the kept policy unchanged since the second evaluation is not flown again on the lockstep
+    # simulator: the same figures, 0 steps flown (the newest network is flown, and loses again)
+    assert third["policy_episode"] == "1" and int(second["eval_steps"]) == 10 and int(third["eval_steps"]) == 0
+    keys = ("eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_rudder_travel_deg_s")
+    assert [third[k] for k in keys] == [second[k] for k in keys]
+    assert int(third["selection_steps"]) == 15
 
     from learner import checkpoint
     from learner.training import new_agent
     from auv_sil.config import load_config
     agent = new_agent(load_config(str(run_dir / "config.yaml")))
     payload = checkpoint.read(run_dir / "checkpoint.pt", agent)
-    assert payload["policy"]["kept"] is True and payload["policy"]["episode"] == 1 and payload["episode"] == 2
+    assert payload["policy"]["kept"] is True and payload["policy"]["episode"] == 1 and payload["episode"] == 3
     assert any((a != b).any() for a, b in zip(payload["policy"]["network"], payload["agent"]["q_network"]))
     flown = summary_of(learn(tmp_path, sim, "--eval", str(run_dir / "checkpoint.pt"), "--episodes", "1",
                              "--config", str(run_dir / "config.yaml")))
