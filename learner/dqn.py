@@ -198,7 +198,7 @@ class DQNAgent:
         with torch.random.fork_rng(devices=[]):  # seed the init without touching global state
             torch.manual_seed(cfg.seed)
             self._set_params(params_of(QNetwork(state_dim, self.n_actions, cfg.hidden_sizes)))
-        self.target_params = copy_params(self.params)
+        self.target_flat, self.target_params = flat_params(self.params)
         self.optimizer = Adam(self.flat.size, cfg.learning_rate)
         self._batch_offsets = np.arange(cfg.batch_size) * self.n_actions  # row starts in a flattened (batch, n_actions)
 
@@ -305,6 +305,8 @@ class DQNAgent:
         states, next_states = self.network_input(batch.states), self.network_input(batch.next_states)
         taken = self._batch_offsets + batch.actions  # (row, action) in a flattened Q array
         next_q_target = forward(self.target_params, next_states)
+        # one online pass over states and next states together would save a call but not keep
+        # the bits: BLAS blocks a 128-row product differently from two 64-row ones (measured)
         if cfg.double_dqn:  # online network picks a', target network values it
             picked = self._batch_offsets + forward(self.params, next_states).argmax(axis=1)
             next_value = next_q_target.ravel()[picked]
@@ -341,13 +343,11 @@ class DQNAgent:
         averaging below."""
         tau = self.cfg.target_tau
         if tau >= 1.0:
-            self.target_params = copy_params(self.params)
+            self.target_flat[:] = self.flat
             return
-        keep = np.float32(1.0 - tau)
-        for (W_t, b_t), (W, b) in zip(self.target_params, self.params):
-            for target, online in ((W_t, W), (b_t, b)):
-                target *= keep
-                target += np.float32(tau) * online
+        # on the flat vectors: the same float32 arithmetic per element as per array, 2 numpy calls not 8
+        self.target_flat *= np.float32(1.0 - tau)
+        self.target_flat += np.float32(tau) * self.flat
 
     # ---- checkpoints ----------------------------------------------------------------------
 
@@ -382,7 +382,7 @@ class DQNAgent:
         if stored != shapes:
             raise ValueError(f"checkpoint network has layer shapes {stored}, this agent {shapes}")
         self._set_params(paired(state["q_network"]))
-        self.target_params = paired(state["target_network"])
+        self.target_flat, self.target_params = flat_params(paired(state["target_network"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.replay.load_state_dict(state["replay"])
         self.rng.bit_generator.state = copy.deepcopy(state["rng_state"])
