@@ -33,7 +33,7 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")  # standard messages only (no
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from pymavlink.generator.mavcrc import x25crc  # noqa: E402  (fastcrc's C CRC, a pymavlink dependency)
+from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx, x25crc  # noqa: E402  (fastcrc's C CRC, a pymavlink dependency)
 
 from auv_sil.connection import connection_problem  # noqa: E402
 
@@ -60,6 +60,11 @@ def pack(mav: mavlink.MAVLink, msg) -> bytes:
 _NAMED_VALUE_FLOAT = struct.Struct("<If10s")  # time_boot_ms, value, name: the wire order
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
 _NAMED_VALUE_FLOAT_CRC_EXTRA = bytes([mavlink.MAVLink_named_value_float_message.crc_extra])
+_NAMED_FLOAT_ID = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+_NAMED_FLOAT_TEMPLATE = {k: v for k, v in vars(mavlink.MAVLink_named_value_float_message(0, b"", 0.0)).items()
+                         if k not in ("_header", "_payload", "_msgbuf", "_crc", "time_boot_ms", "_name_raw",
+                                      "name", "value")}
+"""What pymavlink's constructor sets on every NAMED_VALUE_FLOAT beside its fields and buffers."""
 
 
 def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str, float]) -> bytes:
@@ -80,6 +85,40 @@ def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str,
         seq = (seq + 1) % 256
     mav.seq = seq
     return b"".join(frames)
+
+
+def _unpack_named_floats(data: bytes) -> list | None:
+    """The messages of a datagram made only of unsigned MAVLink 2 NAMED_VALUE_FLOAT frames with
+    good CRCs, as pymavlink's parser returns them (the same attributes: fields, header, buffers;
+    tests/test_station_link.py compares them); None for any other datagram, which pymavlink
+    parses. The learner's status is a dozen of these every step, and pymavlink's parser spends
+    several microseconds on each: the station's largest cost."""
+    if _mcrf4xx is None:  # no fastcrc: a CRC in Python would cost what it saves
+        return None
+    frames, start, end_of_data = [], 0, len(data)
+    cls, header, template = mavlink.MAVLink_named_value_float_message, mavlink.MAVLink_header, _NAMED_FLOAT_TEMPLATE
+    while start < end_of_data:
+        if end_of_data - start < 12 or data[start] != 253:
+            return None
+        (_, length, incompat, compat, seq, sysid, compid, low, high) = _V2_HEADER.unpack_from(data, start)
+        end = start + 12 + length
+        if incompat or low != _NAMED_FLOAT_ID or high or end > end_of_data or length > _NAMED_VALUE_FLOAT.size:
+            return None
+        frame = data[start:end]
+        crc = frame[-2] | frame[-1] << 8
+        if crc != _mcrf4xx(frame[1:-2] + _NAMED_VALUE_FLOAT_CRC_EXTRA, 0xFFFF):
+            return None
+        time_boot_ms, value, raw = _NAMED_VALUE_FLOAT.unpack(frame[10:-2].ljust(_NAMED_VALUE_FLOAT.size, b"\0"))
+        raw = raw.rstrip(b"\0")
+        msg = object.__new__(cls)  # pymavlink's __init__ and decode, attribute for attribute, without their overhead
+        msg.__dict__.update(template)
+        msg.__dict__.update(_header=header(_NAMED_FLOAT_ID, incompat, compat, length, seq, sysid, compid),
+                            _payload=bytearray(frame[6:-2]), _msgbuf=bytearray(frame), _crc=crc,
+                            time_boot_ms=time_boot_ms, _name_raw=raw,
+                            name=raw.split(b"\0", 1)[0].decode("ascii", errors="replace"), value=value)
+        frames.append(msg)
+        start = end
+    return frames
 
 
 def companion_heartbeat() -> mavlink.MAVLink_heartbeat_message:
@@ -168,6 +207,11 @@ def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[lis
     if not data:
         return [], 0, False
     parser = conn.mav
+    # the fast path builds common.xml's message class: for links that parse common.xml
+    if type(parser) is mavlink.MAVLink and parser.signing.secret_key is None and not parser.buf_len():
+        fast = _unpack_named_floats(data)
+        if fast is not None:
+            return fast, 0, True
     try:
         parsed = parser.parse_buffer(data) or []
     except Exception:  # robust_parsing makes this rare; a datagram must never kill the loop
