@@ -22,8 +22,10 @@ loader, `auv_sil.config.load_config`.
     learn_from_judged_only false       false  (DQNH true: minibatches of the steps judged)
     rudder_change_cost    0            2      (reward per rad of rudder moved; DQNH 0, DQNHE 1,
                                                KIND_PRESETS)
+    rudder_change_cost_end -           -      (the cost ramped to over rudder_change_cost_ramp_
+                                               episodes; DQNHE 2, KIND_PRESETS)
     greedy_hysteresis     0            0      (greedy flights keep the previous action when near;
-                                               DQNH 0.2, DQNHE 0.1, KIND_PRESETS)
+                                               DQNH 0.25, DQNHE 0.15, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
     trainer.oracle_rule   direction    reference  (the simulated trainer's test of the rudder)
@@ -46,12 +48,14 @@ PRESETS: dict[str, dict[str, object]] = {
               "target_update_steps": 200, "normalise_state": False, "policy_selection_starts": 0,
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
               "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
-              "learn_from_judged_only": False, "rudder_change_cost": 0.0, "greedy_hysteresis": 0.0},
+              "learn_from_judged_only": False, "rudder_change_cost": 0.0, "rudder_change_cost_end": None,
+              "greedy_hysteresis": 0.0},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
                  "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
-                 "learn_from_judged_only": False, "rudder_change_cost": 2.0, "greedy_hysteresis": 0.0},
+                 "learn_from_judged_only": False, "rudder_change_cost": 2.0, "rudder_change_cost_end": None,
+                 "greedy_hysteresis": 0.0},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -59,9 +63,9 @@ KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
     "paper": {},
     "improved": {"dqnh": {"epsilon_decay_episodes": 5, "gamma": 0.98, "learn_from_judged_only": True,
                           "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0,
-                          "greedy_hysteresis": 0.2},
+                          "greedy_hysteresis": 0.25},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 1.0,
-                           "greedy_hysteresis": 0.1}},
+                           "rudder_change_cost_end": 2.0, "greedy_hysteresis": 0.15}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
 agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
@@ -75,9 +79,11 @@ action changes on fewer states between evaluations) twice per step (two gradient
 update: what tells 5 deg of rudder from 20 in a bend is the trainer's thin closing signal, and
 sinusoid DQNH was still learning it at the end of the budget; docs/results). With the improved
 trainer (TRAINER_PRESETS: it judges the rudder's size and calls a needless move wrong) the agents
-that learn from it fly with hysteresis on the greedy choice, DQNHE also with a rudder cost of 1
-per rad: on the tuning seeds that calmed their rudder 2-5x at the same tracking, and a cost of 2
-slowed DQNHE's convergence on the line past its bar (docs/results, "The rudder")."""
+that learn from it fly with hysteresis on the greedy choice, DQNHE also with a rudder cost ramped
+from 1 to 2 per rad over its first 10 episodes: on the tuning seeds a cost of 2 from the start
+slowed DQNHE's convergence on the line past its bar, ramped in it did not, and with the margins
+chosen there both agents fly within their travel goals at LOS+PID's tracking (docs/results,
+"The rudder")."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -201,7 +207,8 @@ class AgentConfig:
     rudder_change_cost_end: float | None = None
     """The rudder cost from episode rudder_change_cost_ramp_episodes on, reached linearly from
     rudder_change_cost (each transition keeps the cost of the episode it was flown in); None:
-    rudder_change_cost throughout. A cost from the first episode slows learning to track (the
+    from the preset, and where the preset has none, rudder_change_cost throughout (a constant
+    cost: set it equal to rudder_change_cost). A cost from the first episode slows learning to track (the
     agent learns first to hold the rudder); ramped in, the agent tracks first and calms after."""
     rudder_change_cost_ramp_episodes: int = 10
     """Training episodes over which the rudder cost goes from rudder_change_cost to
