@@ -26,6 +26,8 @@ import collections
 import importlib
 import os
 import struct
+import sys
+from typing import NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MAVLINK_DIALECT", "common")  # standard messages only (no custom dialect)
@@ -60,11 +62,6 @@ def pack(mav: mavlink.MAVLink, msg) -> bytes:
 _NAMED_VALUE_FLOAT = struct.Struct("<If10s")  # time_boot_ms, value, name: the wire order
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
 _NAMED_VALUE_FLOAT_CRC_EXTRA = bytes([mavlink.MAVLink_named_value_float_message.crc_extra])
-_NAMED_FLOAT_ID = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
-_NAMED_FLOAT_TEMPLATE = {k: v for k, v in vars(mavlink.MAVLink_named_value_float_message(0, b"", 0.0)).items()
-                         if k not in ("_header", "_payload", "_msgbuf", "_crc", "time_boot_ms", "_name_raw",
-                                      "name", "value")}
-"""What pymavlink's constructor sets on every NAMED_VALUE_FLOAT beside its fields and buffers."""
 
 
 def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str, float]) -> bytes:
@@ -87,35 +84,82 @@ def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str,
     return b"".join(frames)
 
 
-def _unpack_named_floats(data: bytes) -> list | None:
-    """The messages of a datagram made only of unsigned MAVLink 2 NAMED_VALUE_FLOAT frames with
-    good CRCs, as pymavlink's parser returns them (the same attributes: fields, header, buffers;
-    tests/test_station_link.py compares them); None for any other datagram, which pymavlink
-    parses. The learner's status is a dozen of these every step, and pymavlink's parser spends
-    several microseconds on each: the station's largest cost."""
+class _Layout(NamedTuple):
+    """What unpacking one message id needs, from its pymavlink class."""
+    cls: type
+    unpacker: struct.Struct
+    crc_extra: bytes
+    order: tuple[int, ...]  # wire position of each field, in the class's field order
+    fieldnames: tuple[str, ...]
+    strings: tuple[str, ...]  # char[N] fields: pymavlink keeps the bytes as _<name>_raw, the text as <name>
+    template: dict  # what the constructor sets beside the fields (type, field list, flags)
+
+
+_LAYOUTS: dict[str, dict[int, _Layout]] = {}  # per dialect module: message id -> layout
+
+
+def _layout(cls) -> _Layout | None:
+    """The layout of an array-free message (char[N] is a string, not an array), None otherwise."""
+    if any(length != 1 for length in cls.lengths):
+        return None
+    sizes = [cls.array_lengths[wire] for wire in cls.orders]  # fieldtypes are in field order, array_lengths on the wire's
+    strings = tuple(name for name, kind in zip(cls.fieldnames, cls.fieldtypes) if kind == "char")
+    if any(n == 0 for kind, n in zip(cls.fieldtypes, sizes) if kind == "char"):
+        return None  # a single char field: none in the lockstep loop, left to pymavlink
+    sample = cls(*[b"" if name in strings else 0 for name in cls.fieldnames])
+    fields = set(cls.fieldnames) | {f"_{name}_raw" for name in strings} | {"_header", "_payload", "_msgbuf", "_crc"}
+    return _Layout(cls, cls.unpacker, bytes([cls.crc_extra]), tuple(cls.orders), tuple(cls.fieldnames), strings,
+                   {k: v for k, v in vars(sample).items() if k not in fields})
+
+
+def _layouts(module) -> dict[int, _Layout]:
+    """Layouts of a dialect's array-free messages: every message the lockstep loop exchanges."""
+    layouts = _LAYOUTS.get(module.__name__)
+    if layouts is None:
+        layouts = {msgid: layout for msgid, cls in module.mavlink_map.items() if (layout := _layout(cls)) is not None}
+        _LAYOUTS[module.__name__] = layouts
+    return layouts
+
+
+def _unpack_frames(parser, data: bytes) -> list | None:
+    """The messages of a datagram made only of unsigned MAVLink 2 frames with good CRCs of
+    array-free messages of the parser's dialect, as pymavlink's parser returns them (the same
+    fields, header and buffers: tests/test_fuzz.py compares them); None for any other datagram,
+    which pymavlink parses. Its parser spends ~8 us a frame in Python, and every lockstep step is
+    a dozen frames or more over three processes (the status alone is 13)."""
     if _mcrf4xx is None:  # no fastcrc: a CRC in Python would cost what it saves
         return None
+    layouts = _layouts(sys.modules[type(parser).__module__])
+    header_of = sys.modules[type(parser).__module__].MAVLink_header
+    data = bytes(data)
     frames, start, end_of_data = [], 0, len(data)
-    cls, header, template = mavlink.MAVLink_named_value_float_message, mavlink.MAVLink_header, _NAMED_FLOAT_TEMPLATE
     while start < end_of_data:
         if end_of_data - start < 12 or data[start] != 253:
             return None
         (_, length, incompat, compat, seq, sysid, compid, low, high) = _V2_HEADER.unpack_from(data, start)
-        end = start + 12 + length
-        if incompat or low != _NAMED_FLOAT_ID or high or end > end_of_data or length > _NAMED_VALUE_FLOAT.size:
+        msgid, end = low | high << 16, start + 12 + length
+        layout = layouts.get(msgid)
+        if incompat or layout is None or end > end_of_data or length > layout.unpacker.size:
             return None
-        frame = data[start:end]
-        crc = frame[-2] | frame[-1] << 8
-        if crc != _mcrf4xx(frame[1:-2] + _NAMED_VALUE_FLOAT_CRC_EXTRA, 0xFFFF):
+        crc = data[end - 2] | data[end - 1] << 8
+        if crc != _mcrf4xx(data[start + 1:end - 2] + layout.crc_extra, 0xFFFF):
             return None
-        time_boot_ms, value, raw = _NAMED_VALUE_FLOAT.unpack(frame[10:-2].ljust(_NAMED_VALUE_FLOAT.size, b"\0"))
-        raw = raw.rstrip(b"\0")
-        msg = object.__new__(cls)  # pymavlink's __init__ and decode, attribute for attribute, without their overhead
-        msg.__dict__.update(template)
-        msg.__dict__.update(_header=header(_NAMED_FLOAT_ID, incompat, compat, length, seq, sysid, compid),
-                            _payload=bytearray(frame[6:-2]), _msgbuf=bytearray(frame), _crc=crc,
-                            time_boot_ms=time_boot_ms, _name_raw=raw,
-                            name=raw.split(b"\0", 1)[0].decode("ascii", errors="replace"), value=value)
+        if length == layout.unpacker.size:
+            values = layout.unpacker.unpack_from(data, start + 10)
+        else:  # MAVLink 2 trims the payload's trailing zeros
+            values = layout.unpacker.unpack(data[start + 10:end - 2].ljust(layout.unpacker.size, b"\0"))
+        frame = bytearray(data[start:end])
+        # the attributes pymavlink's constructor and decode set, without their per-call overhead
+        # (its _payload starts at byte 6 for MAVLink 2 too)
+        msg = object.__new__(layout.cls)
+        fields = msg.__dict__
+        fields.update(layout.template)
+        fields.update(zip(layout.fieldnames, [values[i] for i in layout.order]))
+        for name in layout.strings:
+            raw = fields[f"_{name}_raw"] = fields[name].rstrip(b"\0")
+            fields[name] = raw.split(b"\0", 1)[0].decode("ascii", errors="replace")
+        fields.update(_msgbuf=frame, _payload=frame[6:-2], _crc=crc,
+                      _header=header_of(msgid, incompat, compat, length, seq, sysid, compid))
         frames.append(msg)
         start = end
     return frames
@@ -207,9 +251,8 @@ def read_messages(conn, unknown: collections.Counter | None = None) -> tuple[lis
     if not data:
         return [], 0, False
     parser = conn.mav
-    # the fast path builds common.xml's message class: for links that parse common.xml
-    if type(parser) is mavlink.MAVLink and parser.signing.secret_key is None and not parser.buf_len():
-        fast = _unpack_named_floats(data)
+    if parser.signing.secret_key is None and not parser.buf_len():
+        fast = _unpack_frames(parser, data)
         if fast is not None:
             return fast, 0, True
     try:

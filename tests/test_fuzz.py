@@ -395,6 +395,78 @@ def test_garbage_after_a_frame_is_counted_and_does_not_hide_the_frame(frame, jun
     assert bad >= 1 or all(m.get_type().startswith("UNKNOWN_") for m in msgs[1:]) or len(msgs) > 1
 
 
+INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1), "uint16_t": (0, 2**16 - 1),
+              "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+              "uint64_t": (0, 2**64 - 1)}
+
+
+def random_message(cls, rng):
+    """An instance of a pymavlink message class with random field values (no NaN: it is not
+    equal to itself), strings of any length up to the field's, trailing zeros included."""
+    sizes = [cls.array_lengths[wire] for wire in cls.orders]
+    values = []
+    for kind, size in zip(cls.fieldtypes, sizes):
+        if kind == "char":
+            values.append("".join(rng.choice("ABCxyz_09 ") for _ in range(rng.randrange(size + 1))).encode())
+        elif kind in ("float", "double"):
+            values.append(rng.choice([0.0, -1.5, rng.uniform(-1e6, 1e6), math.inf]))
+        else:
+            low, high = INT_RANGES[kind]
+            values.append(rng.choice([0, low, high, rng.randint(low, high)]))
+    return cls(*values)
+
+
+def test_every_array_free_message_parses_as_pymavlink_parses_it_attribute_for_attribute():
+    """read_messages unpacks datagrams of unsigned MAVLink 2 frames of array-free messages by hand
+    (auv_sil.mav._unpack_frames): what comes out must be what pymavlink's parser gives, every
+    attribute of every message (fields, strings, header, buffers, flags), one frame or several a
+    datagram, in any order, from any sender."""
+    import random
+
+    from auv_sil.mav import _layouts, _unpack_frames
+
+    def attributes(msg):
+        fields = dict(vars(msg))
+        return type(msg), fields, vars(fields.pop("_header"))
+
+    rng = random.Random(3)
+    classes = [layout.cls for layout in _layouts(mavlink).values()]
+    assert {"NAMED_VALUE_FLOAT", "SIM_STATE", "ATTITUDE", "SERVO_OUTPUT_RAW", "COMMAND_LONG", "COMMAND_ACK",
+            "STATUSTEXT", "HEARTBEAT"} <= {cls.msgname for cls in classes}  # the lockstep loop's, and more
+    for round_ in range(20):
+        for cls in classes:
+            sender = encoder(rng.randrange(1, 256), rng.randrange(256))
+            sender.seq = rng.randrange(256)
+            batch = [random_message(rng.choice(classes) if round_ % 2 else cls, rng) for _ in range(rng.randrange(1, 5))]
+            datagram = b"".join(m.pack(sender) for m in batch)
+            assert _unpack_frames(encoder(255, 190), datagram) is not None, cls.msgname  # the fast path takes it
+            (ours, bad), = parse(datagram)
+            theirs = ReferenceConn().mav.parse_buffer(datagram)
+            assert bad == 0 and [attributes(m) for m in ours] == [attributes(m) for m in theirs], cls.msgname
+
+
+def test_datagrams_the_fast_path_does_not_take_are_pymavlinks():
+    """A signed frame, a MAVLink 1 frame, a message with arrays, a bad CRC or a truncated frame
+    anywhere in a datagram: the whole datagram goes to pymavlink, counted as it counts it."""
+    from auv_sil.mav import _unpack_frames
+    from auv_sil.signing import sign
+
+    sender = encoder(1, 191)
+    status = b"".join(mavlink.MAVLink_named_value_float_message(1000, name, 2.5).pack(sender) for name in (b"D", b"RUDDER"))
+    corrupt = status[:-3] + bytes([status[-3] ^ 1]) + status[-2:]  # the last frame's payload
+    arrays = mavlink.MAVLink_attitude_quaternion_message(1, 1, 0, 0, 0, 0, 0, 0, [0.0] * 4).pack(sender)
+    v1 = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(sender, force_mavlink1=True)
+    signer = encoder(1, 191)
+    sign(signer, bytes(range(32)), link_id=1)
+    signed = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(signer)
+    for datagram, kinds, bad in ((corrupt, ["NAMED_VALUE_FLOAT"], 1), (status + arrays, ["NAMED_VALUE_FLOAT"] * 2 + ["ATTITUDE_QUATERNION"], 0),
+                                 (v1 + status, ["HEARTBEAT"] + ["NAMED_VALUE_FLOAT"] * 2, 0), (status[:-1], ["NAMED_VALUE_FLOAT"], 1),
+                                 (status + signed, ["NAMED_VALUE_FLOAT"] * 2 + ["HEARTBEAT"], 0)):
+        assert _unpack_frames(encoder(255, 190), datagram) is None
+        (msgs, bad_frames), = parse(datagram)
+        assert [m.get_type() for m in msgs] == kinds and bad_frames == bad
+
+
 def test_a_frame_with_a_corrupted_message_id_is_counted():
     frame = bytearray(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(encoder(255, 190)))
     frame[8] = 0x7F  # bytes 7-9 are the message id: 0 -> 0x7F00, which common.xml does not define

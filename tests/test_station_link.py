@@ -9,7 +9,7 @@ from conftest import free_udp_port
 
 from auv_sil import feedback
 from auv_sil.config import load_config
-from auv_sil.mav import connect, mavlink, mavutil, pack
+from auv_sil.mav import connect, mavlink, pack
 from learner.station_link import SEEN_KEPT, StationLink
 
 
@@ -86,46 +86,3 @@ def test_the_status_frames_are_pymavlinks_byte_for_byte_and_signed_when_signing_
     assert [(m.name, round(m.value, 3)) for m in parsed] == [("D", 2.5), ("RUDDER", -0.1)]
     assert all(m._signed for m in parsed)
 
-
-class Datagram(mavutil.mavudp):
-    """A UDP connection (no socket) as read_messages sees one: a parser and one datagram."""
-    def __init__(self, data: bytes, parser):  # noqa: D107 (no super: no socket)
-        self.data, self.mav = data, parser
-
-    def recv(self, n=None):
-        data, self.data = self.data, b""
-        return data
-
-
-def test_a_status_datagram_parses_into_the_messages_pymavlink_gives_and_anything_else_goes_to_pymavlink():
-    """read_messages' fast path for datagrams of NAMED_VALUE_FLOAT frames: every attribute as
-    pymavlink's parser sets it (fields, header, buffers), and a datagram with a bad CRC, another
-    message or a truncated frame is pymavlink's, counted as it counts it."""
-    import random
-
-    from auv_sil.mav import _unpack_named_floats, encoder, mavlink, pack, pack_named_floats, read_messages
-
-    def attributes(msg):
-        fields = dict(vars(msg))
-        return fields, vars(fields.pop("_header"))
-
-    rng = random.Random(2)
-    for _ in range(300):
-        sender = encoder(rng.randrange(1, 256), rng.randrange(256))
-        sender.seq = rng.randrange(256)
-        values = {"".join(rng.choice("ABCDEFGHIJ_") for _ in range(rng.randrange(1, 11))):
-                  rng.choice([0.0, 1.5, rng.uniform(-1e6, 1e6), math.inf, rng.randrange(-5, 5)])
-                  for _ in range(rng.randrange(1, 14))}
-        data = pack_named_floats(sender, rng.randrange(2**32), values)
-        assert _unpack_named_floats(data) is not None  # the fast path takes it
-        ours, bad, more = read_messages(Datagram(data, encoder(255, 190)))
-        theirs = encoder(255, 190).parse_buffer(data)
-        assert (bad, more) == (0, True) and [attributes(m) for m in ours] == [attributes(m) for m in theirs]
-    sender = encoder(1, 191)
-    status = pack_named_floats(sender, 1000, {"D": 2.5, "RUDDER": -0.1})
-    corrupt = status[:-3] + bytes([status[-3] ^ 1]) + status[-2:]  # the last frame's payload
-    heartbeat = pack(sender, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
-    for data, kinds, bad in ((corrupt, ["NAMED_VALUE_FLOAT"], 1), (status + heartbeat, ["NAMED_VALUE_FLOAT"] * 2 + ["HEARTBEAT"], 0),
-                             (status[:-1], ["NAMED_VALUE_FLOAT"], 1)):
-        msgs, bad_frames, _ = read_messages(Datagram(data, encoder(255, 190)))
-        assert [m.get_type() for m in msgs] == kinds and bad_frames == bad
