@@ -51,46 +51,30 @@ __all__ = ["mavutil", "mavlink", "MAV_CMD_SIM_STEP", "MAV_CMD_SIM_RESET", "PWM_I
            "read_messages"]
 
 
-def pack(mav: mavlink.MAVLink, msg) -> bytes:
-    """Encode one message and advance the sender's sequence number (pymavlink's pack() alone
-    does not: every frame would carry sequence 0, breaking loss statistics downstream)."""
-    frame = msg.pack(mav)
-    mav.seq = (mav.seq + 1) % 256
-    return frame
+# ---- the fast path: MAVLink 2 frames of array-free messages packed and unpacked by hand ----------
+# pymavlink spends ~8 us of Python on each frame it packs or parses, and a lockstep step is ~20
+# frames over the three processes (the learner's status alone is 13). For unsigned MAVLink 2
+# frames of messages without arrays (every message of the lockstep loop) we write and read the
+# same bytes and build the same message objects directly; anything else is pymavlink's.
+# tests/test_fuzz.py compares both ways on every such message of common.xml.
 
-
-_NAMED_VALUE_FLOAT = struct.Struct("<If10s")  # time_boot_ms, value, name: the wire order
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
-_NAMED_VALUE_FLOAT_CRC_EXTRA = bytes([mavlink.MAVLink_named_value_float_message.crc_extra])
 
 
-def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str, float]) -> bytes:
-    """NAMED_VALUE_FLOAT frames of `values` (name -> value), one after another, as `pack` of each
-    would write them, byte for byte, in a fifth of pymavlink's time (the learner's status is a
-    dozen of them every step). With signing on, pymavlink packs them (it signs)."""
-    if mav.signing.sign_outgoing:
-        return b"".join(pack(mav, mavlink.MAVLink_named_value_float_message(time_boot_ms, name.encode(), float(value)))
-                        for name, value in values.items())
-    frames = []
-    seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
-    msgid = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
-    for name, value in values.items():
-        payload = _NAMED_VALUE_FLOAT.pack(time_boot_ms, value, name.encode()).rstrip(b"\0") or b"\0"  # v2 trims zeros
-        header = _V2_HEADER.pack(253, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
-        crc = x25crc(header[1:] + payload + _NAMED_VALUE_FLOAT_CRC_EXTRA).crc
-        frames.append(header + payload + struct.pack("<H", crc))
-        seq = (seq + 1) % 256
-    mav.seq = seq
-    return b"".join(frames)
+def _crc16(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX (fastcrc's C code, a pymavlink dependency, where installed)."""
+    return _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else x25crc(data).crc
 
 
 class _Layout(NamedTuple):
-    """What unpacking one message id needs, from its pymavlink class."""
+    """What packing and unpacking one message id needs, from its pymavlink class."""
     cls: type
+    msgid: int
     unpacker: struct.Struct
     crc_extra: bytes
     order: tuple[int, ...]  # wire position of each field, in the class's field order
     fieldnames: tuple[str, ...]
+    wire_attributes: tuple[str, ...]  # the attribute each wire position packs (a string's raw bytes)
     strings: tuple[str, ...]  # char[N] fields: pymavlink keeps the bytes as _<name>_raw, the text as <name>
     template: dict  # what the constructor sets beside the fields (type, field list, flags)
 
@@ -106,10 +90,13 @@ def _layout(cls) -> _Layout | None:
     strings = tuple(name for name, kind in zip(cls.fieldnames, cls.fieldtypes) if kind == "char")
     if any(n == 0 for kind, n in zip(cls.fieldtypes, sizes) if kind == "char"):
         return None  # a single char field: none in the lockstep loop, left to pymavlink
+    by_wire = sorted(range(len(cls.fieldnames)), key=lambda i: cls.orders[i])
+    wire_attributes = tuple(f"_{cls.fieldnames[i]}_raw" if cls.fieldnames[i] in strings else cls.fieldnames[i]
+                            for i in by_wire)
     sample = cls(*[b"" if name in strings else 0 for name in cls.fieldnames])
     fields = set(cls.fieldnames) | {f"_{name}_raw" for name in strings} | {"_header", "_payload", "_msgbuf", "_crc"}
-    return _Layout(cls, cls.unpacker, bytes([cls.crc_extra]), tuple(cls.orders), tuple(cls.fieldnames), strings,
-                   {k: v for k, v in vars(sample).items() if k not in fields})
+    return _Layout(cls, cls.id, cls.unpacker, bytes([cls.crc_extra]), tuple(cls.orders), tuple(cls.fieldnames),
+                   wire_attributes, strings, {k: v for k, v in vars(sample).items() if k not in fields})
 
 
 def _layouts(module) -> dict[int, _Layout]:
@@ -121,14 +108,49 @@ def _layouts(module) -> dict[int, _Layout]:
     return layouts
 
 
+def _v2_frame(mav: mavlink.MAVLink, layout: _Layout, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of a packed payload, as pymavlink writes it (trailing zeros
+    trimmed, at least one byte kept), with the sender's current sequence number."""
+    payload = payload.rstrip(b"\0") or b"\0"
+    header = _V2_HEADER.pack(253, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                             layout.msgid & 0xFFFF, layout.msgid >> 16)
+    return header + payload + struct.pack("<H", _crc16(header[1:] + payload + layout.crc_extra))
+
+
+def pack(mav: mavlink.MAVLink, msg) -> bytes:
+    """Encode one message and advance the sender's sequence number (pymavlink's pack() alone
+    does not: every frame would carry sequence 0, breaking loss statistics downstream). The
+    bytes are pymavlink's; unsigned frames of array-free messages are written by hand."""
+    layout = None if mav.signing.sign_outgoing else _layouts(sys.modules[type(msg).__module__]).get(type(msg).id)
+    if layout is None:
+        frame = msg.pack(mav)
+    else:
+        frame = _v2_frame(mav, layout, layout.unpacker.pack(*[getattr(msg, name) for name in layout.wire_attributes]))
+    mav.seq = (mav.seq + 1) % 256
+    return frame
+
+
+def pack_named_floats(mav: mavlink.MAVLink, time_boot_ms: int, values: dict[str, float]) -> bytes:
+    """NAMED_VALUE_FLOAT frames of `values` (name -> value), one after another, as `pack` of each
+    would write them, byte for byte, without building the messages (the learner's status is a
+    dozen of them every step). With signing on, pymavlink packs them (it signs)."""
+    if mav.signing.sign_outgoing:
+        return b"".join(pack(mav, mavlink.MAVLink_named_value_float_message(time_boot_ms, name.encode(), float(value)))
+                        for name, value in values.items())
+    layout = _layouts(mavlink)[mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT]
+    frames = []
+    for name, value in values.items():
+        frames.append(_v2_frame(mav, layout, layout.unpacker.pack(time_boot_ms, value, name.encode())))
+        mav.seq = (mav.seq + 1) % 256
+    return b"".join(frames)
+
+
 def _unpack_frames(parser, data: bytes) -> list | None:
     """The messages of a datagram made only of unsigned MAVLink 2 frames with good CRCs of
     array-free messages of the parser's dialect, as pymavlink's parser returns them (the same
     fields, header and buffers: tests/test_fuzz.py compares them); None for any other datagram,
     which pymavlink parses. Its parser spends ~8 us a frame in Python, and every lockstep step is
     a dozen frames or more over three processes (the status alone is 13)."""
-    if _mcrf4xx is None:  # no fastcrc: a CRC in Python would cost what it saves
-        return None
     layouts = _layouts(sys.modules[type(parser).__module__])
     header_of = sys.modules[type(parser).__module__].MAVLink_header
     data = bytes(data)
@@ -142,7 +164,7 @@ def _unpack_frames(parser, data: bytes) -> list | None:
         if incompat or layout is None or end > end_of_data or length > layout.unpacker.size:
             return None
         crc = data[end - 2] | data[end - 1] << 8
-        if crc != _mcrf4xx(data[start + 1:end - 2] + layout.crc_extra, 0xFFFF):
+        if crc != _crc16(data[start + 1:end - 2] + layout.crc_extra):
             return None
         if length == layout.unpacker.size:
             values = layout.unpacker.unpack_from(data, start + 10)

@@ -416,14 +416,15 @@ def random_message(cls, rng):
     return cls(*values)
 
 
-def test_every_array_free_message_parses_as_pymavlink_parses_it_attribute_for_attribute():
-    """read_messages unpacks datagrams of unsigned MAVLink 2 frames of array-free messages by hand
-    (auv_sil.mav._unpack_frames): what comes out must be what pymavlink's parser gives, every
-    attribute of every message (fields, strings, header, buffers, flags), one frame or several a
-    datagram, in any order, from any sender."""
+def test_every_array_free_message_packs_and_parses_as_pymavlink_does_it():
+    """auv_sil.mav packs unsigned MAVLink 2 frames of array-free messages by hand (pack), and
+    read_messages unpacks datagrams of them by hand (_unpack_frames): the bytes must be
+    pymavlink's, and what comes out must be what pymavlink's parser gives, every attribute of
+    every message (fields, strings, header, buffers, flags), one frame or several a datagram, in
+    any order, from any sender."""
     import random
 
-    from auv_sil.mav import _layouts, _unpack_frames
+    from auv_sil.mav import _layouts, _unpack_frames, pack
 
     def attributes(msg):
         fields = dict(vars(msg))
@@ -438,7 +439,14 @@ def test_every_array_free_message_parses_as_pymavlink_parses_it_attribute_for_at
             sender = encoder(rng.randrange(1, 256), rng.randrange(256))
             sender.seq = rng.randrange(256)
             batch = [random_message(rng.choice(classes) if round_ % 2 else cls, rng) for _ in range(rng.randrange(1, 5))]
-            datagram = b"".join(m.pack(sender) for m in batch)
+            reference = encoder(sender.srcSystem, sender.srcComponent)
+            reference.seq = sender.seq
+            datagram = b"".join(pack(sender, m) for m in batch)
+            expected = []
+            for m in batch:
+                expected.append(m.pack(reference))
+                reference.seq = (reference.seq + 1) % 256
+            assert datagram == b"".join(expected), cls.msgname
             assert _unpack_frames(encoder(255, 190), datagram) is not None, cls.msgname  # the fast path takes it
             (ours, bad), = parse(datagram)
             theirs = ReferenceConn().mav.parse_buffer(datagram)
