@@ -261,7 +261,10 @@ def _network_code(policy: Policy) -> str:
     else:
         parts.append("local INPUT_SCALE = {" + ", ".join(_f32_exact(v) for v in policy.input_scale) + "}")
     parts.append("local ACTIONS_RAD = {" + ", ".join(_num(math.radians(a)) for a in policy.rudder_actions_deg) + "}")
-    parts.append(f"local HYSTERESIS = {_num(policy.greedy_hysteresis)}  -- agent.greedy_hysteresis (0: plain argmax)")
+    rule = policy.greedy_rule
+    parts.append(f"-- the greedy rule: {rule} (auv_sil/greedy.py)")
+    parts.append(f"local HYSTERESIS = {_num(rule.hysteresis)}  -- 0: no hysteresis")
+    parts.append(f"local BLEND_TEMPERATURE = {_num(rule.temperature)}  -- 0: one action's angle, no blend")
     # Each row is a string of numbers read into a table at load: ~250 KB of heap at the peak of
     # loading a 64 x 64 network, where ~5,000 numeric literals cost ~550 KB (Lua 5.3's parser keeps
     # every constant of the chunk in one hash table while it compiles).
@@ -566,7 +569,7 @@ local function greedy(q)
   return best
 end
 
--- the greedy action with hysteresis (auv_sil/policy_file.py sticky_choice): the previous action
+-- the greedy action with hysteresis (auv_sil/greedy.py sticky_choice): the previous action
 -- again unless the greedy one beats it by more than HYSTERESIS of the Q spread
 local last_action = nil
 local function sticky(q, previous)
@@ -576,6 +579,21 @@ local function sticky(q, previous)
   for a = 2, #q do if q[a] < low then low = q[a] end end
   if q[best] - q[previous] <= HYSTERESIS * (q[best] - low) then return previous end
   return best
+end
+
+-- the blended rudder (auv_sil/greedy.py blended_rudder_rad): the actions' angles weighted by
+-- softmax(Q / (BLEND_TEMPERATURE x the Q spread)); the greedy angle when all Q-values are equal
+local function blended(q, best)
+  local low = q[1]
+  for a = 2, #q do if q[a] < low then low = q[a] end end
+  local spread = q[best] - low
+  if not (spread > 0) then return ACTIONS_RAD[best] end
+  local sum, total = 0.0, 0.0
+  for a = 1, #q do
+    local w = math.exp((q[a] - q[best]) / (BLEND_TEMPERATURE * spread))
+    sum, total = sum + w * ACTIONS_RAD[a], total + w
+  end
+  return sum / total
 end
 
 -- ============================================================ rudder limits (autopilot_bridge/safety.py)
@@ -764,10 +782,12 @@ local function step()
   local q = q_values(state)
   local action = sticky(q, last_action)
   last_action = action
+  local chosen = ACTIONS_RAD[action]
+  if BLEND_TEMPERATURE > 0 then chosen = blended(q, greedy(q)) end
   local rate_dt = dt
   if first_command then rate_dt = PERIOD_S end  -- as the bridge's first command of an episode
   first_command = false
-  local rudder = limit(ACTIONS_RAD[action], rate_dt)
+  local rudder = limit(chosen, rate_dt)
   local pwm = pwm_of(rudder)
   SRV_Channels:set_output_pwm_chan_timeout(servo_chan, pwm, OVERRIDE_MS)
   status.q, status.action, status.rudder, status.pwm = q, action, rudder, pwm

@@ -10,7 +10,8 @@ layers), and `meta`, UTF-8 JSON bytes:
     state_names            its components, in order
     input_scale            what the state is multiplied by before the network (or null)
     rudder_actions_deg     the rudder angle of each network output, deg
-    greedy_hysteresis      the margin of the greedy choice (auv_sil.policy_file.sticky_choice)
+    greedy_rule            how greedy flights turn its Q-values into a rudder angle
+                           (auv_sil/greedy.py: argmax, hysteresis=M or blend=T)
     config                 the resolved config the policy learned with (YAML text): the path,
                            guidance, safety and vehicle settings the state depends on
     provenance             where it came from: source, config_sha256, commit, episode,
@@ -33,13 +34,16 @@ from typing import Any, Callable
 
 import numpy as np
 
+from auv_sil.greedy import GreedyRule
 from auv_sil.mlp import Params, forward
 
-FORMAT, VERSION = "auv-sil-policy", 1
+FORMAT, VERSION = "auv-sil-policy", 2
+READABLE_VERSIONS = (1, 2)  # 1: greedy_hysteresis (a margin) where 2 has greedy_rule
 MAX_BYTES = 4 << 20
 """A policy file is ~40 KB for 64 x 64; anything this large is not one."""
 META_KEYS = {"format", "version", "task", "extended_state", "state_names", "input_scale",
-             "rudder_actions_deg", "greedy_hysteresis", "config", "provenance"}
+             "rudder_actions_deg", "greedy_rule", "config", "provenance"}
+META_KEYS_V1 = META_KEYS - {"greedy_rule"} | {"greedy_hysteresis"}
 
 
 class PolicyFileError(Exception):
@@ -56,8 +60,9 @@ class Policy:
     state_names: tuple[str, ...]
     config_yaml: str
     provenance: dict[str, Any] = field(default_factory=dict)
-    greedy_hysteresis: float = 0.0
-    """The margin of `sticky_choice` this policy flies with (agent.greedy_hysteresis)."""
+    greedy_rule: GreedyRule = GreedyRule()
+    """How its greedy flights choose the rudder (the run's agent.greedy_hysteresis or
+    agent.greedy_temperature, or the rule its learner chose, agent.greedy_rule_candidates)."""
 
     @property
     def state_dim(self) -> int:
@@ -75,27 +80,9 @@ class Policy:
         return math.radians(self.rudder_actions_deg[self.greedy_action(state)])
 
     def pilot(self) -> Callable[[Any], float]:
-        """state -> rudder rad for one flight (an episode): the greedy choice with this policy's
-        hysteresis, which remembers the action it chose last."""
-        previous: list[int | None] = [None]
-
-        def rudder(state: Any) -> float:
-            previous[0] = sticky_choice(self.q_values(state), previous[0], self.greedy_hysteresis)
-            return math.radians(self.rudder_actions_deg[previous[0]])
-        return rudder
-
-
-def sticky_choice(q_values: np.ndarray, previous: int | None, margin: float) -> int:
-    """The greedy action, unless the previous one is within `margin` of the Q spread of it: then
-    the previous one again (hysteresis on the greedy choice). At 10 Hz one step's rudder barely
-    changes the return, so neighbouring rudder angles have near-tied Q-values and a plain argmax
-    flips between them; keeping the action until another is clearly better calms the rudder
-    without retraining. margin 0 (or no previous action) is the plain argmax."""
-    best = int(q_values.argmax())
-    if previous is None or margin <= 0 or previous == best:
-        return best
-    spread = float(q_values[best] - q_values.min())
-    return previous if float(q_values[best] - q_values[previous]) <= margin * spread else best
+        """state -> rudder rad for one flight (an episode) by this policy's greedy rule (with
+        hysteresis it remembers the action it chose last)."""
+        return self.greedy_rule.pilot(self.q_values, self.rudder_actions_deg)
 
 
 def config_sha256(config_yaml: str) -> str:
@@ -108,7 +95,7 @@ def write(path: Path, policy: Policy) -> int:
             "extended_state": policy.extended_state, "state_names": list(policy.state_names),
             "input_scale": None if policy.input_scale is None else [float(v) for v in policy.input_scale],
             "rudder_actions_deg": [float(a) for a in policy.rudder_actions_deg],
-            "greedy_hysteresis": float(policy.greedy_hysteresis),
+            "greedy_rule": str(policy.greedy_rule),
             "config": policy.config_yaml, "provenance": policy.provenance}
     arrays: dict[str, np.ndarray] = {"meta": np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)}
     for i, (W, b) in enumerate(policy.params):
@@ -157,10 +144,12 @@ def _validated(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
         raise bad(f"its meta is not JSON: {err}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise bad("not an auv-sil policy file (meta.format is not auv-sil-policy)")
-    if meta.get("version") != VERSION:
-        raise bad(f"policy file version {meta.get('version')!r}; this auv-sil reads version {VERSION}")
-    if set(meta) != META_KEYS:
-        missing, extra = sorted(META_KEYS - set(meta)), sorted(set(meta) - META_KEYS)
+    if meta.get("version") not in READABLE_VERSIONS:
+        raise bad(f"policy file version {meta.get('version')!r}; this auv-sil reads versions "
+                  f"{' and '.join(map(str, READABLE_VERSIONS))}")
+    keys = META_KEYS if meta["version"] == VERSION else META_KEYS_V1
+    if set(meta) != keys:
+        missing, extra = sorted(keys - set(meta)), sorted(set(meta) - keys)
         raise bad(f"meta keys wrong (missing: {', '.join(missing) or '-'}; unknown: {', '.join(extra) or '-'})")
     layers = len(arrays) // 2
     if layers < 1 or set(arrays) != {f"{k}{i}" for i in range(layers) for k in "Wb"}:
@@ -190,12 +179,21 @@ def _validated(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
                 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in scale)):
             raise bad(f"input_scale must be null or one finite number per input; got {scale!r}")
         scale = np.asarray(scale, dtype=np.float32)
-    margin = meta["greedy_hysteresis"]
-    if not (isinstance(margin, (int, float)) and not isinstance(margin, bool) and 0 <= margin < 1):
-        raise bad(f"greedy_hysteresis must be a number in [0, 1); got {margin!r}")
+    if meta["version"] == 1:
+        margin = meta["greedy_hysteresis"]
+        if not (isinstance(margin, (int, float)) and not isinstance(margin, bool) and 0 <= margin < 1):
+            raise bad(f"greedy_hysteresis must be a number in [0, 1); got {margin!r}")
+        rule = GreedyRule(hysteresis=float(margin))
+    else:
+        try:
+            rule = GreedyRule.parse(meta["greedy_rule"]) if isinstance(meta["greedy_rule"], str) else None
+        except ValueError as err:
+            raise bad(f"greedy_rule: {err}") from None
+        if rule is None:
+            raise bad(f"greedy_rule must be a string; got {meta['greedy_rule']!r}")
     if not isinstance(meta["task"], str) or not isinstance(meta["extended_state"], bool):
         raise bad("task must be a string and extended_state true or false")
     if not isinstance(meta["config"], str) or not isinstance(meta["provenance"], dict):
         raise bad("config must be YAML text and provenance a mapping")
     return Policy(params, scale, tuple(float(a) for a in actions), meta["task"], meta["extended_state"],
-                  tuple(names), meta["config"], meta["provenance"], float(margin))
+                  tuple(names), meta["config"], meta["provenance"], rule)

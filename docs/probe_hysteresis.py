@@ -27,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from auv_sil.config import load_config  # noqa: E402
+from auv_sil.greedy import GreedyRule  # noqa: E402
 from auv_sil.processes import free_udp_port  # noqa: E402
 from autopilot_bridge.episodes import lost_start  # noqa: E402
 from autopilot_bridge.fly import fly  # noqa: E402
@@ -35,7 +36,7 @@ from learner.export import policy_from_checkpoint, run_files  # noqa: E402
 
 def fly_with_margin(run: Path, margin: float, work: Path) -> dict[str, float | str]:
     policy, _ = policy_from_checkpoint(*run_files(run))
-    policy = dataclasses.replace(policy, greedy_hysteresis=margin)
+    policy = dataclasses.replace(policy, greedy_rule=GreedyRule(hysteresis=margin))
     config = load_config(run / "config.yaml", ["envelope.enabled=false"])
     port = free_udp_port()
     sim_log = open(work / f"sim_{run.name}_{margin}.log", "w")

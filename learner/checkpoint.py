@@ -15,7 +15,9 @@ zip file whose pickle holds only tensors, ints, floats, strings, None, lists and
                      network), episode (trained up to), network (its weights; the online network
                      when nothing was kept), selection_mean_abs_d_m (its mean |d| from the
                      selection starts, which agent.policy_selection_keep=best compares; None
-                     when nothing was kept or in a version 1-2 file)
+                     when nothing was kept or in a version 1-2 file), greedy_rule (the rule its
+                     learner chose for it, agent.greedy_rule_candidates: 'blend=0.2', ...; ''
+                     when none was chosen or in a version 1-3 file: the config's rule)
 
 RNG states are numpy bit_generator states (dicts of ints). Python's `random` and torch's RNG are
 not in it: nothing the learner decides after start-up draws from them.
@@ -29,7 +31,8 @@ naming the file and what is wrong.
 
 A version 1 file (before `policy`) reads as one whose policy is its online network; a version 2
 file (before `policy.selection_mean_abs_d_m`) as one whose kept policy's selection |d| is unknown
-(the next network that loses no selection start replaces it).
+(the next network that loses no selection start replaces it); a version 3 file (before
+`policy.greedy_rule`) as one whose policy flies the config's greedy rule.
 
 Checkpoints written before this format were full pickles ("auv-sil-learner-1"). They are refused;
 `auv-sil convert-checkpoint OLD NEW` reads one, allowing only the numpy array globals such a file
@@ -56,11 +59,13 @@ import torch
 import yaml
 
 from auv_sil.config import config_to_dict
+from auv_sil.greedy import GreedyRule
 from learner.dqn import CHECKPOINT_FORMAT, DQNAgent, as_arrays, as_tensors
 
 MAGIC = "auv-sil learner checkpoint"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)  # 1: no policy (its online network is the policy); 2: no policy selection |d|
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)  # 1: no policy (its online network is the policy); 2: no policy selection |d|;
+# 3: no chosen greedy rule
 LEGACY_FORMAT = "auv-sil-learner-1"  # the full pickles written before VERSION 1
 KINDS = ("dqne", "dqnh", "dqnhe")
 SLACK_BYTES = 16 << 20  # pickle overhead, config text and credit spans on top of the arrays
@@ -93,17 +98,17 @@ class Invalid(Exception):
 
 # ------------------------------------------------------------------------------------ writing
 def snapshot(config: Any, episode: int, agent: DQNAgent, credit: Any, start_rng: np.random.Generator,
-             policy: tuple[int, Any, float | None] | None = None) -> dict[str, Any]:
+             policy: tuple[int, Any, float | None, str] | None = None) -> dict[str, Any]:
     """Everything a resume needs, as plain data (numpy arrays not yet tensors). `policy`: the
-    kept policy's (episode, network, mean |d| from the selection starts), or None (the online
-    network is the policy)."""
+    kept policy's (episode, network, mean |d| from the selection starts, the greedy rule chosen
+    for it or ''), or None (the online network is the policy)."""
     state = agent.state_dict()
     if policy is None:
         kept = {"kept": False, "episode": episode, "network": [p.copy() for p in state["q_network"]],
-                "selection_mean_abs_d_m": None}
+                "selection_mean_abs_d_m": None, "greedy_rule": ""}
     else:
         kept = {"kept": True, "episode": policy[0], "network": [p.copy() for layer in policy[1] for p in layer],
-                "selection_mean_abs_d_m": policy[2]}
+                "selection_mean_abs_d_m": policy[2], "greedy_rule": policy[3]}
     return {"magic": MAGIC, "version": VERSION, "episode": episode, "kind": config.agent.kind,
             "config_yaml": yaml.safe_dump(config_to_dict(config), sort_keys=False),
             "agent": state, "credit": credit.state_dict(),
@@ -272,8 +277,10 @@ def _validated(path: Path, payload: Any, agent: DQNAgent, kind: str | None) -> d
             payload = {**payload, "version": 2, "policy": {
                 "kept": False, "episode": payload.get("episode"), "network": list(_at(payload, "agent.q_network"))}}
         if payload["version"] == 2 and isinstance(payload.get("policy"), dict):  # before policy_selection_keep
-            payload = {**payload, "version": VERSION,
+            payload = {**payload, "version": 3,
                        "policy": {**payload["policy"], "selection_mean_abs_d_m": None}}
+        if payload["version"] == 3 and isinstance(payload.get("policy"), dict):  # before greedy_rule_candidates
+            payload = {**payload, "version": VERSION, "policy": {**payload["policy"], "greedy_rule": ""}}
         _check(payload, payload_spec(agent, _replay_rows(payload, agent)), "")
         if kind is not None and payload["kind"] != kind:
             raise Invalid(f"made for agent {payload['kind']}, this run is {kind}")
@@ -368,6 +375,20 @@ class Text:
         if type(value) is not str or len(value) > MAX_CONFIG_CHARS or (self.choices and value not in self.choices):
             raise Invalid(f"{where}: must be {'one of ' + ', '.join(self.choices) if self.choices else 'text'}, "
                           f"got {_brief(value)}")
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A greedy rule as auv_sil.greedy.GreedyRule writes it, or '' (none chosen)."""
+
+    def check(self, value: Any, where: str) -> None:
+        if type(value) is not str or len(value) > 64:
+            raise Invalid(f"{where}: must be a greedy rule (text), got {_brief(value)}")
+        if value:
+            try:
+                GreedyRule.parse(value)
+            except ValueError as err:
+                raise Invalid(f"{where}: {err}") from None
 
 
 @dataclass(frozen=True)
@@ -467,7 +488,7 @@ def payload_spec(agent: DQNAgent, replay_rows: int) -> dict[str, Any]:
         "credit": {"spans": ListOf([Count(), Number(), Number()], limit=SLACK_BYTES // 32)},
         "start_rng": rng,
         "policy": {"kept": Flag(), "episode": Count(), "network": network,
-                   "selection_mean_abs_d_m": Number(optional=True)},
+                   "selection_mean_abs_d_m": Number(optional=True), "greedy_rule": Rule()},
     }
 
 

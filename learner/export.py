@@ -13,7 +13,7 @@ from autopilot_bridge.features import state_names
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
 from learner.dqn import paired
-from learner.training import CHECKPOINT, new_agent
+from learner.training import CHECKPOINT, kept_rule, new_agent
 
 
 def run_files(source: Path) -> tuple[Path, Path]:
@@ -41,7 +41,7 @@ def policy_from_checkpoint(checkpoint: Path, config_file: Path, overrides: list[
     task, extended = config.path.task, config.guidance.extended_state
     policy = Policy(paired(payload["policy"]["network"]), agent.input_scale, tuple(config.agent.rudder_actions_deg),
                     task, extended, tuple(state_names(task, extended)), config_yaml, provenance,
-                    agent.cfg.greedy_hysteresis)
+                    kept_rule(payload, agent))
     return policy, config
 
 

@@ -28,14 +28,14 @@ import numpy as np
 
 from auv_sil import feedback, numerics
 from auv_sil.config import ConfigError, dump_config
-from auv_sil.policy_file import sticky_choice
+from auv_sil.greedy import GreedyRule
 from auv_sil.recording import Recorder, part_path, recording_id_for
 from autopilot_bridge.bridge import Bridge
 from auv_sil.errors import RuntimeFailure
 from autopilot_bridge.controllers import LosPid
 from autopilot_bridge.link import LinkError
 from autopilot_bridge.episodes import (EVAL_NOISE_SEED, SELECTION_NOISE_SEED, becomes_policy, fixed_start_poses,
-                                       fly_episode, selection_start_poses, start_pose, termination)
+                                       fly_episode, lost_start, selection_start_poses, start_pose, termination)
 from autopilot_bridge.features import state_dim, state_scale
 from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
@@ -51,12 +51,18 @@ METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m
            "rudder_travel_deg_s", "rudder_reversals_per_min"]
 """metrics.csv columns: one row per training episode (epsilon-greedy: its rudder figures include
 the exploration's)."""
+GREEDY_RULES = ["episode", "policy_episode", "greedy_rule", "mean_abs_d_m", "rms_cross_track_m",
+                "rudder_travel_deg_s", "rudder_reversals_per_min", "terminations", "steps", "eligible", "chosen"]
+"""greedy_rules.csv columns (agent.greedy_rule_candidates): one row per rule the kept network
+(trained up to policy_episode) flew from the selection starts after the last episode; eligible:
+it lost no start and tracked within greedy_rule_tolerance of the config's rule (the first row);
+chosen: the one the policy flies from then on."""
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
          "policy_change", "policy_episode", "selection_mean_abs_d_m", "selection_terminations", "selection_steps",
          "newest_mean_abs_d_m", "newest_rms_cross_track_m", "newest_terminations",
-         "eval_rudder_travel_deg_s", "eval_rudder_reversals_per_min"]
+         "eval_rudder_travel_deg_s", "eval_rudder_reversals_per_min", "eval_greedy_rule"]
 """eval.csv columns. The eval_ columns judge the policy: the newest network, or with
 agent.policy_selection_starts the kept one (agent.policy_selection_keep), trained up to episode
 `policy_episode`. The selection_
@@ -68,6 +74,9 @@ episodes; the station link is kept alive through them). selection_steps counts b
 The _steps columns count the steps flown: a selection stops at the first start its network loses
 (selection_terminations then lists the starts flown), and on a lockstep simulator a kept policy
 unchanged since the previous evaluation is not flown again (eval_steps 0, the figures as before).
+eval_greedy_rule: the rule the policy flew (auv_sil/greedy.py): the config's, or from the
+evaluation after the last episode on the one its learner chose (agent.greedy_rule_candidates;
+that choice's flights are in selection_steps).
 policy_change: the fraction of recent states (every 5th of the last 10,000 stored: where the
 current policy goes) whose greedy action under the newest network differs from the previous
 evaluation's (blank at the first evaluation and after a resume): how much training moved the
@@ -116,7 +125,9 @@ class Learner:
         self.policy_episode: int | None = None  # the kept policy's episode (None: the newest network)
         self.policy_params: Any = None  # its network, with policy selection
         self.policy_selection_d: float | None = None  # its mean |d| from the selection starts (None: unknown)
-        self.policy_evaluation: tuple[int, dict[str, Any]] | None = None  # (policy episode, its evaluation)
+        self.policy_rule: GreedyRule | None = None  # the greedy rule chosen for it (None: the config's)
+        self.policy_evaluation: tuple[tuple[int, str], dict[str, Any]] | None = None  # ((episode, rule), figures)
+        self.episodes_planned: int | None = None  # run()'s episodes: the last one ends with the rule's choice
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
         self.longest_transition_s = 0.0  # vehicle time one stored transition spans (never a pause)
@@ -148,7 +159,8 @@ class Learner:
         checkpoints.write(self.run_dir / CHECKPOINT, checkpoints.snapshot(
             self.config, self.episode, self.agent, self.credit, self.start_rng,
             policy=None if self.policy_episode is None
-            else (self.policy_episode, self.policy_params, self.policy_selection_d)))
+            else (self.policy_episode, self.policy_params, self.policy_selection_d,
+                  "" if self.policy_rule is None else str(self.policy_rule))))
         log.info("checkpoint written after episode %d", self.episode)
         self.recorder.log_event(f"checkpoint after episode {self.episode}")
 
@@ -162,10 +174,12 @@ class Learner:
         if policy["kept"]:
             self.policy_episode, self.policy_params = policy["episode"], paired(policy["network"])
             self.policy_selection_d = policy["selection_mean_abs_d_m"]
+            self.policy_rule = GreedyRule.parse(policy["greedy_rule"]) if policy["greedy_rule"] else None
 
     # ----------------------------------------------------------------- loop
     def run(self, episodes: int) -> dict[str, Any]:
         started = time.monotonic()
+        self.episodes_planned = episodes
         rows: list[dict[str, Any]] = []
         failure: RuntimeFailure | None = None
         try:
@@ -270,6 +284,9 @@ class Learner:
             self.station.set_state(feedback.EVALUATING)
         try:
             selection = self._select_policy()
+            chosen_steps = self._choose_greedy_rule() if self.episode == self.episodes_planned else 0
+            if chosen_steps:
+                selection["selection_steps"] += chosen_steps
             newest_is_policy = self.judged_episode == self.episode
             judged = self._policy_evaluation(self.agent.params if newest_is_policy else self.policy_params)
             newest = {} if newest_is_policy else self._evaluation(self.agent.params)
@@ -287,7 +304,8 @@ class Learner:
                "newest_rms_cross_track_m": newest.get("rms_cross_track_m", ""),
                "newest_terminations": newest.get("terminations", ""),
                "eval_rudder_travel_deg_s": judged["rudder_travel_deg_s"],
-               "eval_rudder_reversals_per_min": judged["rudder_reversals_per_min"]}
+               "eval_rudder_reversals_per_min": judged["rudder_reversals_per_min"],
+               "eval_greedy_rule": str(self.greedy_rule)}
         append_row(self.run_dir / "eval.csv", EVALS, row)
         log.info("greedy evaluation after episode %d: mean|d| %.2f m", self.episode, row["eval_mean_abs_d_m"])
         return row
@@ -297,22 +315,28 @@ class Learner:
         """The episode whose network is the policy now: the kept one's, else the newest's."""
         return self.episode if self.policy_episode is None else self.policy_episode
 
+    @property
+    def greedy_rule(self) -> GreedyRule:
+        """The greedy rule the policy flies: the one chosen for it, else the config's."""
+        return self.agent.cfg.greedy_rule if self.policy_rule is None else self.policy_rule
+
     def _policy_evaluation(self, params: Any) -> dict[str, Any]:
         """The policy's evaluation. On a lockstep simulator a kept policy unchanged since the
         previous evaluation is not flown again: the starts, noise seeds and simulator steps are
         fixed, so it would fly them the same (it did, in all 95 repeats of a 40-run sweep before
         this); the figures are the previous ones, with 0 steps flown. A real vehicle flies it."""
-        cached = self.policy_evaluation
-        if self.bridge.lockstep and cached is not None and cached[0] == self.judged_episode:
+        cached, key = self.policy_evaluation, (self.judged_episode, str(self.greedy_rule))
+        if self.bridge.lockstep and cached is not None and cached[0] == key:
             return {**cached[1], "steps": 0}
-        judged = self._evaluation(params)
-        self.policy_evaluation = (self.judged_episode, judged)
+        judged = self._evaluation(params, self.greedy_rule)
+        self.policy_evaluation = (key, judged)
         return judged
 
-    def _evaluation(self, params: Any) -> dict[str, Any]:
-        """The greedy episodes of `params` from the fixed evaluation starts, summed up."""
+    def _evaluation(self, params: Any, rule: GreedyRule | None = None) -> dict[str, Any]:
+        """The greedy episodes of `params` (by `rule`, default the config's) from the fixed
+        evaluation starts, summed up."""
         poses = fixed_start_poses(self.bridge.path, self.config.episode, self.config.episode.eval_starts)
-        return self._fly_greedy(poses, EVAL_NOISE_SEED, params)
+        return self._fly_greedy(poses, EVAL_NOISE_SEED, params, rule=rule)
 
     def _select_policy(self) -> dict[str, Any]:
         """Fly the newest network greedily from the selection starts and keep it as the policy
@@ -326,21 +350,53 @@ class Learner:
         if becomes_policy(flown["terminations"], flown["mean_abs_d_m"], self.policy_selection_d,
                           self.agent.cfg.policy_selection_keep):
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
-            self.policy_selection_d = flown["mean_abs_d_m"]
+            self.policy_selection_d, self.policy_rule = flown["mean_abs_d_m"], None
         log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
                  flown["mean_abs_d_m"], flown["terminations"], self.policy_episode)
         return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],
                 "selection_steps": flown["steps"]}
 
-    def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any, stop_at_lost: bool = False) -> dict[str, Any]:
-        """Greedy episodes of `params` from `poses` (the i-th, from 1, with noise seed
-        noise_seed + i), summed up: mean of the mean |d|s, RMS, terminations, steps. stop_at_lost:
+    def _choose_greedy_rule(self) -> int:
+        """After the last episode: the kept network flown from the selection starts by the
+        config's greedy rule and by each of agent.greedy_rule_candidates; the policy keeps the
+        calmest (least rudder travel; the first of ties, the config's rule first) of those that
+        lose no start and track within greedy_rule_tolerance of the config's rule. The figures go
+        to greedy_rules.csv. Returns the steps flown (0: nothing to choose)."""
+        cfg = self.agent.cfg
+        if not cfg.greedy_rule_candidates or not cfg.policy_selection_starts or self.policy_episode is None:
+            return 0
+        rules = [cfg.greedy_rule]
+        rules += [r for r in map(GreedyRule.parse, cfg.greedy_rule_candidates) if r not in rules]
+        poses = selection_start_poses(self.bridge.path, self.config.episode, cfg.policy_selection_starts)
+        flown = [self._fly_greedy(poses, SELECTION_NOISE_SEED, self.policy_params, stop_at_lost=True, rule=rule)
+                 for rule in rules]
+        limit = flown[0]["mean_abs_d_m"] * (1 + cfg.greedy_rule_tolerance)
+        eligible = [i for i, f in enumerate(flown)
+                    if i == 0 or (not lost_start(f["terminations"], f["mean_abs_d_m"]) and f["mean_abs_d_m"] <= limit)]
+        chosen = min(eligible, key=lambda i: flown[i]["rudder_travel_deg_s"])
+        self.policy_rule = rules[chosen]
+        for i, (rule, f) in enumerate(zip(rules, flown)):
+            append_row(self.run_dir / "greedy_rules.csv", GREEDY_RULES,
+                       {"episode": self.episode, "policy_episode": self.policy_episode, "greedy_rule": str(rule),
+                        "mean_abs_d_m": f["mean_abs_d_m"], "rms_cross_track_m": f["rms_cross_track_m"],
+                        "rudder_travel_deg_s": f["rudder_travel_deg_s"],
+                        "rudder_reversals_per_min": f["rudder_reversals_per_min"], "terminations": f["terminations"],
+                        "steps": f["steps"], "eligible": int(i in eligible), "chosen": int(i == chosen)})
+        log.info("greedy rule after episode %d: %s (%s)", self.episode, self.policy_rule,
+                 ", ".join(f"{r} {f['mean_abs_d_m']:.2f} m {f['rudder_travel_deg_s']:.2f} deg/s" for r, f in zip(rules, flown)))
+        return sum(f["steps"] for f in flown)
+
+    def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any, stop_at_lost: bool = False,
+                    rule: GreedyRule | None = None) -> dict[str, Any]:
+        """Greedy episodes of `params` by `rule` (default: the config's) from `poses` (the i-th,
+        from 1, with noise seed noise_seed + i), summed up: mean of the mean |d|s, RMS,
+        terminations, steps. stop_at_lost:
         the starts after the first episode that does not reach the path end are not flown (policy
         selection: such a network is not kept, by either keep rule, whatever the rest would say)."""
         results = []
         for i, pose in enumerate(poses, start=1):
             results.append(greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params,
-                                          self._station_while_evaluating))
+                                          self._station_while_evaluating, rule))
             if stop_at_lost and results[-1]["termination"] != "path_end":
                 break
         return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
@@ -554,6 +610,12 @@ class Learner:
         self.bridge.close()
 
 
+def kept_rule(payload: dict[str, Any], agent: DQNAgent) -> GreedyRule:
+    """The greedy rule a checkpoint's policy flies: the one its learner chose, else the config's."""
+    chosen = payload["policy"]["greedy_rule"]
+    return GreedyRule.parse(chosen) if chosen else agent.cfg.greedy_rule
+
+
 def open_rows(path: Path, columns: list[str]) -> tuple[Any, csv.DictWriter]:
     """A CSV file to append rows to (line-buffered), its header written when new. A file written
     before a column was added keeps its own header: rows go in under it, the new columns left out."""
@@ -598,16 +660,18 @@ def _write_track(path: Path, rows: list[list[float]]) -> None:
 
 
 def greedy_episode(bridge: Bridge, agent: DQNAgent, pose: Any, noise_seed: int, episode_cfg: Any,
-                   params: Any = None, between_steps: Callable[[], None] | None = None) -> dict[str, Any]:
-    """One episode with the greedy policy of `params` (default: the agent's online network) and
-    no learning; the evaluation metrics. `between_steps()` runs before every step."""
-    margin, previous = agent.cfg.greedy_hysteresis, [None]
+                   params: Any = None, between_steps: Callable[[], None] | None = None,
+                   rule: GreedyRule | None = None) -> dict[str, Any]:
+    """One episode with the greedy policy of `params` (default: the agent's online network) by
+    `rule` (default: the config's) and no learning; the evaluation metrics. `between_steps()`
+    runs before every step."""
+    rudder = (rule or agent.cfg.greedy_rule).pilot(lambda state: agent.q_values(state, params),
+                                                   agent.cfg.rudder_actions_deg)
 
     def policy(obs: Any) -> float:
         if between_steps is not None:
             between_steps()
-        previous[0] = sticky_choice(agent.q_values(obs.state, params), previous[0], margin)
-        return agent.rudder_angle_rad(previous[0])
+        return rudder(obs.state)
     return fly_episode(bridge, policy, pose, episode_cfg, noise_seed)
 
 
@@ -626,7 +690,7 @@ def evaluate(config: Any, checkpoint_path: Path, master: str | None, episodes: i
     policy = Policy(paired(payload["policy"]["network"]), agent.input_scale, tuple(config.agent.rudder_actions_deg),
                     task, extended, tuple(state_names(task, extended)), "",
                     {"source": str(checkpoint_path), "episode": payload["policy"]["episode"]},
-                    agent.cfg.greedy_hysteresis)
+                    kept_rule(payload, agent))
     recorder = Recorder.open(config.recording, recording_id_for(run_dir), "learner",
                              save_path=part_path(run_dir, "learner"), name=run_dir.name,
                              control_period_s=config.link.control_period_s)

@@ -27,7 +27,8 @@ from lupa import lua53  # noqa: E402
 from auv_sil.config import config_to_dict, load_config, load_config_text  # noqa: E402
 from auv_sil.geodesy import GeodeticOrigin  # noqa: E402
 from auv_sil.mav import mavutil  # noqa: E402
-from auv_sil.policy_file import Policy, PolicyFileError, sticky_choice  # noqa: E402
+from auv_sil.greedy import GreedyRule, sticky_choice  # noqa: E402
+from auv_sil.policy_file import Policy, PolicyFileError  # noqa: E402
 from autopilot_bridge.features import state_and_reward, state_names, state_scale  # noqa: E402
 from autopilot_bridge.guidance import LosGuidance, select_course  # noqa: E402
 from autopilot_bridge.lua_policy import LuaOptions, instruction_estimate, lua_script, write_script  # noqa: E402
@@ -41,7 +42,7 @@ WIDE = LuaOptions(corridor_m=1000.0, course_error_deg=180.0)
 
 
 # ----------------------------------------------------------------------------- a policy
-def make_policy(config_file: Path, seed: int = 0, hysteresis: float = 0.0, **overrides) -> Policy:
+def make_policy(config_file: Path, seed: int = 0, rule: GreedyRule = GreedyRule(), **overrides) -> Policy:
     """A policy with the shape of a fresh agent's (state -> 64 -> 64 -> 7, input scale) and
     random weights, carrying the resolved config of `config_file` with `overrides`
     ({"guidance.extended_state": False, ...})."""
@@ -59,7 +60,7 @@ def make_policy(config_file: Path, seed: int = 0, hysteresis: float = 0.0, **ove
     scale = (1.0 / np.asarray(state_scale(task, extended), np.float32)).astype(np.float32)
     return Policy(params, scale, tuple(cfg.agent.rudder_actions_deg), task, extended,
                   tuple(state_names(task, extended)), config_yaml,
-                  {"source": "tests/test_lua_policy.py", "episode": 0, "agent": "dqne", "seed": seed}, hysteresis)
+                  {"source": "tests/test_lua_policy.py", "episode": 0, "agent": "dqne", "seed": seed}, rule)
 
 
 # ----------------------------------------------------------------------------- a real telemetry log
@@ -218,6 +219,7 @@ class Reference:
         self.period = cfg.link.control_period_s
         self.first = True
         self.previous = None  # the action chosen last (the greedy choice's hysteresis)
+        self.pilot = policy.pilot()
 
     def step(self, nav: dict) -> dict:
         g = self.cfg.guidance
@@ -228,8 +230,9 @@ class Reference:
                                     extended=g.extended_state, yaw_rate=nav["yaw_rate"], rudder=self.guard.last_angle_rad)
         self.first = False
         q = self.policy.q_values(state)
-        action = self.previous = sticky_choice(q, self.previous, self.policy.greedy_hysteresis)
-        rudder = self.guard.limit(math.radians(self.policy.rudder_actions_deg[action]), self.period)
+        action = self.previous = sticky_choice(q, self.previous, self.policy.greedy_rule.hysteresis)
+        chosen = self.pilot(state)  # the policy's own rule: the action's angle, or the blend
+        rudder = self.guard.limit(chosen, self.period)
         return {"state": state, "action": action, "rudder": rudder, "pwm": self.profile.pwm(rudder),
                 "gap": float(np.sort(q)[-1] - np.sort(q)[-2])}
 
@@ -242,7 +245,7 @@ def replay(policy: Policy, origin: tuple[int, int], steps: list[dict], options: 
     same_pwm = same_action = 0
     worst_state, min_gap = 0.0, math.inf
     actions, changes, last_action = set(), 0, None
-    rudders_agreed = True
+    rudders_agreed, rudders = True, []
     for nav in steps:
         autopilot.set(**nav)
         commands = autopilot.out.commands
@@ -261,12 +264,14 @@ def replay(policy: Policy, origin: tuple[int, int], steps: list[dict], options: 
         same_pwm += lua_pwm == ref["pwm"]
         same_action += lua_action == ref["action"]
         rudders_agreed = abs(float(autopilot.status.rudder) - ref["rudder"]) < 1e-12
+        rudders.append(ref["rudder"])
         actions.add(ref["action"])
         changes += last_action is not None and ref["action"] != last_action
         last_action, min_gap = ref["action"], min(min_gap, ref["gap"])
     return {"steps": len(steps), "pwm_agreement": same_pwm / len(steps), "action_agreement": same_action / len(steps),
             "worst_state_diff": float(worst_state), "actions_seen": len(actions), "action_changes": changes,
-            "smallest_q_gap": min_gap, "script_bytes": len(script)}
+            "smallest_q_gap": min_gap, "script_bytes": len(script),
+            "rudder_travel_rad": float(np.abs(np.diff(rudders)).sum())}
 
 
 # ----------------------------------------------------------------------------- agreement on replayed logs
@@ -490,9 +495,19 @@ def test_a_policy_the_script_cannot_fly_is_refused():
         LuaOptions(mode=4)
 
 
+def test_the_scripts_blended_rudder_is_the_python_one_and_calms_the_rudder(logs):
+    origin, steps = logs["sinusoid"]
+    plain = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5), origin, steps)
+    policy = make_policy(CONFIGS / "sinusoid.yaml", seed=5, rule=GreedyRule(temperature=0.2))
+    assert "local BLEND_TEMPERATURE = 0.2" in lua_script(policy)
+    blend = replay(policy, origin, steps)
+    assert blend["pwm_agreement"] >= 0.99, blend
+    assert blend["rudder_travel_rad"] < 0.8 * plain["rudder_travel_rad"], (blend, plain)
+
+
 def test_the_scripts_greedy_hysteresis_is_the_python_one_and_holds_the_rudder(logs):
     origin, steps = logs["sinusoid"]
     plain = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5), origin, steps)
-    sticky = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5, hysteresis=0.3), origin, steps)
+    sticky = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5, rule=GreedyRule(hysteresis=0.3)), origin, steps)
     assert sticky["pwm_agreement"] == 1.0 and sticky["action_agreement"] == 1.0
     assert sticky["action_changes"] < plain["action_changes"], (sticky, plain)

@@ -26,6 +26,10 @@ loader, `auv_sil.config.load_config`.
                                                episodes; DQNHE 2, KIND_PRESETS)
     greedy_hysteresis     0            0      (greedy flights keep the previous action when near;
                                                DQNH 0.25, DQNHE 0.15, KIND_PRESETS)
+    greedy_temperature    0            0      (greedy flights blend the actions' angles; off)
+    greedy_rule_candidates -           -      (the rules the learner may choose for its kept
+                                               policy at the end; DQNHE hysteresis=0.25,
+                                               blend=0.15, blend=0.2, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
     trainer.oracle_rule   direction    reference  (the simulated trainer's test of the rudder)
@@ -41,6 +45,7 @@ agent.loss=huber` is the paper's agent with a Huber loss.
 from dataclasses import dataclass, replace
 from typing import Literal
 
+from auv_sil.greedy import GreedyRule
 from auv_sil.sections.validation import require
 
 PRESETS: dict[str, dict[str, object]] = {
@@ -49,13 +54,15 @@ PRESETS: dict[str, dict[str, object]] = {
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
               "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
               "learn_from_judged_only": False, "rudder_change_cost": 0.0, "rudder_change_cost_end": None,
-              "greedy_hysteresis": 0.0},
+              "greedy_hysteresis": 0.0, "greedy_temperature": 0.0,
+              "greedy_rule_candidates": ()},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
                  "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
                  "learn_from_judged_only": False, "rudder_change_cost": 2.0, "rudder_change_cost_end": None,
-                 "greedy_hysteresis": 0.0},
+                 "greedy_hysteresis": 0.0, "greedy_temperature": 0.0,
+                 "greedy_rule_candidates": ()},
 }
 """Values of the preset-controlled agent fields, per preset."""
 
@@ -65,7 +72,8 @@ KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
                           "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0,
                           "greedy_hysteresis": 0.25},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 1.0,
-                           "rudder_change_cost_end": 2.0, "greedy_hysteresis": 0.15}},
+                           "rudder_change_cost_end": 2.0, "greedy_hysteresis": 0.15,
+                           "greedy_rule_candidates": ("hysteresis=0.25", "blend=0.15", "blend=0.2")}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
 agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
@@ -83,7 +91,11 @@ that learn from it fly with hysteresis on the greedy choice, DQNHE also with a r
 from 1 to 2 per rad over its first 10 episodes: on the tuning seeds a cost of 2 from the start
 slowed DQNHE's convergence on the line past its bar, ramped in it did not, and with the margins
 chosen there both agents fly within their travel goals at LOS+PID's tracking (docs/results,
-"The rudder")."""
+"The rudder"). DQNHE's learner then chooses, at the end, its kept policy's greedy rule from
+these and its margin, by the selection starts: some of its policies swing the rudder between -5
+and +5 deg about a straight path, which only blending calms, while on the sinusoid blending
+weakens the rudder a bend needs (docs/results, "The greedy rule"). DQNH's choices from its
+selection starts did not carry to its evaluation starts, so it keeps its margin."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -216,8 +228,23 @@ class AgentConfig:
     greedy_hysteresis: float | None = None
     """Greedy flights (evaluation, policy selection, learn --eval, fly, the Lua script) keep the
     previous action unless the greedy one beats it by more than this fraction of the Q spread
-    (`auv_sil.policy_file.sticky_choice`; 0: plain argmax). Training's own steps are unchanged.
+    (`auv_sil.greedy.sticky_choice`; 0: plain argmax). Training's own steps are unchanged.
     None: from the preset."""
+    greedy_temperature: float | None = None
+    """Greedy flights blend: the rudder is the actions' angles weighted by softmax(Q / (this x the
+    Q spread)) (`auv_sil.greedy.blended_rudder_rad`; 0: one action's angle). Either this or
+    greedy_hysteresis, not both. None: from the preset."""
+    greedy_rule_candidates: tuple[str, ...] | None = None
+    """Greedy rules ('hysteresis=M', 'blend=T', 'argmax'; auv_sil/greedy.py) the learner may fly
+    its kept policy with instead of the one above: after the last episode it flies the kept network
+    from the policy-selection starts by that rule and by each of these, and keeps the calmest
+    (least rudder travel) of those that lose no start and track within greedy_rule_tolerance of
+    the rule above; the final evaluation, checkpoint and exported policy fly it (the run's
+    greedy_rules.csv lists what each flew). Needs policy selection. Empty: the rule above, always.
+    None: from the preset."""
+    greedy_rule_tolerance: float = 0.05
+    """How much worse (a fraction of its mean |d| from the selection starts) a candidate greedy
+    rule may track than the configured one and still be chosen."""
 
     human_credit: Literal["step", "window"] = "step"
     """How a late human reward stamped with vehicle time t_h is credited. step: all of it to the
@@ -274,12 +301,27 @@ class AgentConfig:
                 f"must be >= 0, got {self.rudder_change_cost_ramp_episodes}")
         require(self.greedy_hysteresis is None or 0 <= self.greedy_hysteresis < 1, "greedy_hysteresis",
                 f"must be in [0, 1), got {self.greedy_hysteresis}")
+        require(self.greedy_temperature is None or 0 <= self.greedy_temperature <= 1, "greedy_temperature",
+                f"must be in [0, 1], got {self.greedy_temperature}")
+        require(not (self.greedy_temperature and self.greedy_hysteresis), "greedy_temperature",
+                "a greedy rule is hysteresis or blend, not both: set greedy_hysteresis or greedy_temperature to 0")
+        for text in self.greedy_rule_candidates or ():
+            try:
+                GreedyRule.parse(text)
+            except ValueError as err:
+                require(False, "greedy_rule_candidates", str(err))
+        require(self.greedy_rule_tolerance >= 0, "greedy_rule_tolerance", f"must be >= 0, got {self.greedy_rule_tolerance}")
         window = self.human_delay_window_s
         require(len(window) == 2 and 0 <= window[0] <= window[1], "human_delay_window_s",
                 f"must be [min, max] with 0 <= min <= max, got {list(window)}")
         require(self.human_credit_history_s > 0, "human_credit_history_s", "must be > 0")
         require(self.human_credit_history_s >= window[-1], "human_credit_history_s",
                 "must be >= the max of human_delay_window_s")
+
+    @property
+    def greedy_rule(self) -> GreedyRule:
+        """The greedy rule of greedy_hysteresis and greedy_temperature (resolved config)."""
+        return GreedyRule(hysteresis=self.greedy_hysteresis or 0.0, temperature=self.greedy_temperature or 0.0)
 
     @property
     def reward_source(self) -> str:
@@ -290,4 +332,6 @@ class AgentConfig:
         """This config with every preset-controlled field (None) filled in from `preset`."""
         preset = {**PRESETS[self.preset], **KIND_PRESETS[self.preset].get(self.kind, {})}
         filled = {key: value for key, value in preset.items() if getattr(self, key) is None}
+        if self.greedy_temperature and self.greedy_hysteresis is None:
+            filled["greedy_hysteresis"] = 0.0  # a blend asked for replaces the preset's hysteresis
         return replace(self, **filled)
