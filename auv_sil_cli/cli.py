@@ -245,7 +245,7 @@ def run_export(args: argparse.Namespace) -> dict[str, Any]:
         raise BadInput(str(err)) from None
     return {"command": "export", "out": str(out), "format": "lua" if args.lua else "npz", "bytes": size,
             "task": policy.task, "state": list(policy.state_names), "actions_deg": list(policy.rudder_actions_deg),
-            "provenance": policy.provenance}
+            "greedy_rule": str(policy.greedy_rule), "provenance": policy.provenance}
 
 
 def _write_lua(policy: Any, out: Any, args: argparse.Namespace) -> int:

@@ -129,6 +129,43 @@ def test_keeping_the_best_a_passing_network_that_flies_the_selection_starts_wors
         assert second["policy_episode"] == policy_episode, keep
 
 
+def test_after_the_last_episode_the_kept_policy_flies_the_calmest_greedy_rule_that_tracks(tmp_path, sim):
+    run_dir = tmp_path / "run"
+    summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--run-dir", str(run_dir), *SELECTION,
+                     "--set", "agent.rudder_actions_deg=[0.0, 0.5]", "--set", "agent.greedy_rule_tolerance=10",
+                     "--set", "agent.greedy_rule_candidates=[blend=1, argmax, hysteresis=0.5]"))
+    with open(run_dir / "greedy_rules.csv") as f:
+        rules = list(csv.DictReader(f))
+    # the config's rule first, each candidate once, all flown from the two selection starts after episode 2
+    assert [r["greedy_rule"] for r in rules] == ["argmax", "blend=1", "hysteresis=0.5"]
+    assert all(r["episode"] == "2" and r["terminations"] == "path_end path_end" and r["eligible"] == "1" for r in rules)
+    (chosen,) = [r for r in rules if r["chosen"] == "1"]
+    assert float(chosen["rudder_travel_deg_s"]) == min(float(r["rudder_travel_deg_s"]) for r in rules)
+    first, last = evaluations(run_dir)
+    assert first["eval_greedy_rule"] == "argmax" and last["eval_greedy_rule"] == chosen["greedy_rule"]
+    assert int(last["selection_steps"]) > sum(int(r["steps"]) for r in rules)  # the newest's selection too
+
+    from learner import checkpoint
+    from learner.training import new_agent
+    from auv_sil.config import load_config
+    agent = new_agent(load_config(str(run_dir / "config.yaml")))
+    assert checkpoint.read(run_dir / "checkpoint.pt", agent)["policy"]["greedy_rule"] == chosen["greedy_rule"]
+    exported = subprocess.run([sys.executable, "-m", "auv_sil", "export", str(run_dir), str(tmp_path / "p.npz")],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert summary_of(exported)["greedy_rule"] == chosen["greedy_rule"]
+
+
+def test_a_greedy_rule_that_is_none_is_refused_in_one_line(tmp_path):
+    for setting, says in (("agent.greedy_rule_candidates=[blend=2]", "blend temperature must be in [0, 1]"),
+                          ("agent.greedy_rule_candidates=[calm]", "is not a greedy rule"),
+                          ("agent.greedy_temperature=0.2", "hysteresis or blend, not both")):
+        done = learn(tmp_path, 9, "--agent", "dqnhe", "--episodes", "1", "--set", setting,
+                     *(["--set", "agent.greedy_hysteresis=0.1"] if "temperature" in setting else []))
+        assert done.returncode == 2, done.stderr[-2000:]
+        (line,) = done.stderr.strip().splitlines()
+        assert says in line and "greedy" in line and "Traceback" not in line, line
+
+
 def test_without_policy_selection_every_evaluation_judges_the_newest_network(tmp_path, sim):
     run_dir = tmp_path / "run"
     out = summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "2", "--run-dir", str(run_dir),
