@@ -265,6 +265,7 @@ def _network_code(policy: Policy) -> str:
     parts.append(f"-- the greedy rule: {rule} (auv_sil/greedy.py)")
     parts.append(f"local HYSTERESIS = {_num(rule.hysteresis)}  -- 0: no hysteresis")
     parts.append(f"local BLEND_TEMPERATURE = {_num(rule.temperature)}  -- 0: one action's angle, no blend")
+    parts.append(f"local LOWPASS = {_num(rule.lowpass)}  -- the new angle's weight in the command (1: no filter)")
     # Each row is a string of numbers read into a table at load: ~250 KB of heap at the peak of
     # loading a 64 x 64 network, where ~5,000 numeric literals cost ~550 KB (Lua 5.3's parser keeps
     # every constant of the chunk in one hash table while it compiles).
@@ -572,6 +573,7 @@ end
 -- the greedy action with hysteresis (auv_sil/greedy.py sticky_choice): the previous action
 -- again unless the greedy one beats it by more than HYSTERESIS of the Q spread
 local last_action = nil
+local last_command = nil  -- the previous command, before the limits (the low-pass)
 local function sticky(q, previous)
   local best = greedy(q)
   if previous == nil or HYSTERESIS <= 0 or previous == best then return best end
@@ -725,7 +727,7 @@ end
 
 local function begin()  -- armed and in MODE: a fresh start, like an episode's
   active, steering, inside_since, last_ms, first_command = true, true, nil, nil, true
-  ilos_integral, last_action = 0.0, nil
+  ilos_integral, last_action, last_command = 0.0, nil, nil
   local pwm = SRV_Channels:get_output_pwm(SERVO_FUNCTION)
   last_rudder = pwm and angle_of(pwm) or 0.0  -- the rate limit starts from where the rudder is
   say(6, "policy steers in ${mode_name}")
@@ -769,7 +771,7 @@ local function step()
   elseif not steering then
     if inside_since == nil then inside_since = now end
     if ms_between(inside_since, now) >= HOLD_S * 1000.0 then
-      steering, first_command, last_action = true, true, nil
+      steering, first_command, last_action, last_command = true, true, nil, nil
       local pwm = SRV_Channels:get_output_pwm(SERVO_FUNCTION)
       last_rudder = pwm and angle_of(pwm) or 0.0
       state = rl_state(p, course, desired, nav.yaw_rate, last_rudder)
@@ -784,6 +786,8 @@ local function step()
   last_action = action
   local chosen = ACTIONS_RAD[action]
   if BLEND_TEMPERATURE > 0 then chosen = blended(q, greedy(q)) end
+  if LOWPASS < 1 and last_command ~= nil then chosen = last_command + LOWPASS * (chosen - last_command) end
+  last_command = chosen
   local rate_dt = dt
   if first_command then rate_dt = PERIOD_S end  -- as the bridge's first command of an episode
   first_command = false

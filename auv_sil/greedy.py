@@ -11,6 +11,11 @@ fly`, the Lua script) flies its network through one of these rules:
                       by softmax(Q / (T x the Q spread)); calms a policy that swings between two
                       angles (e.g. -5 and +5 deg, one and a half seconds each, about a path it
                       is on) where their Q-values cross, and is the argmax as T goes to 0
+    lowpass=A         after either: the command moves A of the way from the previous command to
+                      the chosen angle each step (a first-order low-pass filter, time constant
+                      ~(1/A - 1) steps; 1: off), so a policy that alternates between neighbouring
+                      angles to hold one between them commands about that one; with another
+                      rule, written after it: 'hysteresis=0.15 lowpass=0.5'
 
 Training's own steps are unchanged by the rule (epsilon-greedy over the discrete actions)."""
 
@@ -27,7 +32,9 @@ class GreedyRule:
     hysteresis: float = 0.0
     """The margin of `sticky_choice`, a fraction of the Q spread in [0, 1)."""
     temperature: float = 0.0
-    """The softmax temperature of `blended_rudder_deg`, a fraction of the Q spread in [0, 1]."""
+    """The softmax temperature of `blended_rudder_rad`, a fraction of the Q spread in [0, 1]."""
+    lowpass: float = 1.0
+    """The weight of the newly chosen angle in the command, in (0, 1] (1: no filter)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.hysteresis < 1:
@@ -36,37 +43,56 @@ class GreedyRule:
             raise ValueError(f"blend temperature must be in [0, 1], got {self.temperature}")
         if self.hysteresis > 0 and self.temperature > 0:
             raise ValueError("a greedy rule is hysteresis or blend, not both")
+        if not 0 < self.lowpass <= 1:
+            raise ValueError(f"lowpass must be in (0, 1], got {self.lowpass}")
 
     @classmethod
     def parse(cls, text: str) -> "GreedyRule":
-        """'argmax', 'hysteresis=M' or 'blend=T' (as `str` writes them); ValueError otherwise."""
-        name, _, value = str(text).strip().partition("=")
-        if name == "argmax" and not value:
-            return cls()
-        if name in ("hysteresis", "blend") and value:
+        """'argmax', 'hysteresis=M' or 'blend=T', optionally followed by ' lowpass=A' (as `str`
+        writes them); ValueError otherwise."""
+        tokens = str(text).split()
+        values: dict[str, float] = {}
+        for i, token in enumerate(tokens):
+            name, _, value = token.partition("=")
+            if token == "argmax" and i == 0:
+                continue
+            if name not in ("hysteresis", "blend", "lowpass") or not value or name in values \
+                    or (name != "lowpass" and i != 0):
+                raise ValueError(f"{text!r} is not a greedy rule (argmax, hysteresis=M or blend=T, "
+                                 "then optionally lowpass=A)")
             try:
-                number = float(value)
+                values[name] = float(value)
             except ValueError:
                 raise ValueError(f"{text!r}: {value!r} is not a number") from None
-            return cls(hysteresis=number) if name == "hysteresis" else cls(temperature=number)
-        raise ValueError(f"{text!r} is not a greedy rule (argmax, hysteresis=M or blend=T)")
+        if not tokens:
+            raise ValueError("an empty greedy rule (argmax, hysteresis=M or blend=T, then optionally lowpass=A)")
+        return cls(hysteresis=values.get("hysteresis", 0.0), temperature=values.get("blend", 0.0),
+                   lowpass=values.get("lowpass", 1.0))
 
     def __str__(self) -> str:
         if self.temperature > 0:
-            return f"blend={self.temperature:g}"
-        return f"hysteresis={self.hysteresis:g}" if self.hysteresis > 0 else "argmax"
+            choice = f"blend={self.temperature:g}"
+        else:
+            choice = f"hysteresis={self.hysteresis:g}" if self.hysteresis > 0 else "argmax"
+        return choice if self.lowpass == 1 else f"{choice} lowpass={self.lowpass:g}"
 
     def pilot(self, q_values: Callable[[Any], np.ndarray], actions_deg: tuple[float, ...]) -> Callable[[Any], float]:
         """state -> rudder rad for one flight (the hysteresis remembers the action chosen last)."""
         angles_rad = np.radians(np.asarray(actions_deg, dtype=float))
         previous: list[int | None] = [None]
+        command: list[float | None] = [None]  # the previous command, for the low-pass
 
         def rudder(state: Any) -> float:
             q = q_values(state)
             if self.temperature > 0:
-                return blended_rudder_rad(q, angles_rad, self.temperature)
-            previous[0] = sticky_choice(q, previous[0], self.hysteresis)
-            return float(angles_rad[previous[0]])
+                chosen = blended_rudder_rad(q, angles_rad, self.temperature)
+            else:
+                previous[0] = sticky_choice(q, previous[0], self.hysteresis)
+                chosen = float(angles_rad[previous[0]])
+            if self.lowpass < 1 and command[0] is not None:
+                chosen = command[0] + self.lowpass * (chosen - command[0])
+            command[0] = chosen
+            return chosen
         return rudder
 
 

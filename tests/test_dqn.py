@@ -380,24 +380,29 @@ def test_improved_preset_gives_each_agent_kind_its_measured_settings_and_explici
     """DQNHE three-step targets; both human-reward agents five episodes of exploration; DQNH a
     longer horizon on the judged steps alone, at half the Adam step, twice per update; DQNE a
     rudder cost of 2, DQNHE of 1 ramped to 2, DQNH none; hysteresis on the greedy choice for the
-    two that learn from the trainer (0.25 DQNH, 0.15 DQNHE)."""
+    two that learn from the trainer (0.25 DQNH, 0.15 DQNHE), DQNHE's greedy rudder low-passed and
+    its rule chosen at the end from three more."""
     def per_kind(*overrides):
         agent = DQNAgent(agent_config(*overrides), 2)
         floor = next(ep for ep in range(100) if agent.epsilon_for_episode(ep) == agent.epsilon_for_episode(ep + 1))
         cfg = agent.cfg
         return (cfg.n_step, floor, cfg.gamma, cfg.learn_from_judged_only, agent.optimizer.learning_rate,
-                cfg.gradient_steps, cfg.rudder_change_cost, cfg.rudder_change_cost_end, cfg.greedy_hysteresis)
+                cfg.gradient_steps, cfg.rudder_change_cost, cfg.rudder_change_cost_end, str(cfg.greedy_rule),
+                len(cfg.greedy_rule_candidates))
 
     by_kind = {kind: per_kind(f"agent.kind={kind}") for kind in ("dqne", "dqnh", "dqnhe")}
-    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0, None, 0.0),
-                       "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.0, None, 0.25),
-                       "dqnhe": (3, 5, 0.95, False, 1e-3, 1, 1.0, 2.0, 0.15)}
-    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0, None, 0.0)
-    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == (1, 20, 0.95, False, 1e-3, 1, 0.0, None, 0.0)
+    assert by_kind == {"dqne": (1, 20, 0.95, False, 1e-3, 1, 2.0, None, "argmax", 0),
+                       "dqnh": (1, 5, 0.98, True, 5e-4, 2, 0.0, None, "hysteresis=0.25", 0),
+                       "dqnhe": (3, 5, 0.95, False, 1e-3, 1, 1.0, 2.0, "hysteresis=0.15 lowpass=0.5", 3)}
+    paper = (1, 20, 0.95, False, 1e-3, 1, 0.0, None, "argmax", 0)
+    assert per_kind("agent.kind=dqnhe", "agent.preset=paper") == paper
+    assert per_kind("agent.kind=dqnh", "agent.preset=paper") == paper
+    # a blend asked for replaces the kind's hysteresis
+    assert per_kind("agent.kind=dqnhe", "agent.greedy_temperature=0.2")[8] == "blend=0.2 lowpass=0.5"
     explicit = per_kind("agent.kind=dqnh", "agent.gamma=0.95", "agent.learn_from_judged_only=false",
                         "agent.epsilon_decay_episodes=20", "agent.learning_rate=0.001", "agent.gradient_steps=1",
                         "agent.rudder_change_cost=1.5", "agent.greedy_hysteresis=0")
-    assert explicit == (1, 20, 0.95, False, 1e-3, 1, 1.5, None, 0.0)  # explicit values win over the kind's preset
+    assert explicit == (1, 20, 0.95, False, 1e-3, 1, 1.5, None, "argmax", 0)  # explicit values win over the kind's preset
 
 
 def test_defaults():

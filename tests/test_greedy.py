@@ -24,10 +24,14 @@ def rudder_deg(rule: GreedyRule, q_series: list[list[float]], angles_deg=ANGLES_
 
 def test_rules_read_and_write_as_text():
     for text, rule in (("argmax", GreedyRule()), ("hysteresis=0.25", GreedyRule(hysteresis=0.25)),
-                       ("blend=0.2", GreedyRule(temperature=0.2))):
+                       ("blend=0.2", GreedyRule(temperature=0.2)),
+                       ("hysteresis=0.15 lowpass=0.5", GreedyRule(hysteresis=0.15, lowpass=0.5)),
+                       ("argmax lowpass=0.3", GreedyRule(lowpass=0.3))):
         assert GreedyRule.parse(text) == rule and str(rule) == text
     for text, says in (("calm", "not a greedy rule"), ("blend=", "not a greedy rule"), ("blend=x", "not a number"),
-                       ("hysteresis=1", "hysteresis must be in [0, 1)"), ("blend=1.5", "must be in [0, 1]")):
+                       ("hysteresis=1", "hysteresis must be in [0, 1)"), ("blend=1.5", "must be in [0, 1]"),
+                       ("lowpass=0", "lowpass must be in (0, 1]"), ("lowpass=0.5 blend=0.1", "not a greedy rule"),
+                       ("", "empty")):
         with pytest.raises(ValueError, match=re.escape(says)):
             GreedyRule.parse(text)
     with pytest.raises(ValueError, match="not both"):
@@ -48,6 +52,15 @@ def test_a_blend_weights_the_angles_by_the_softmax_of_q_over_the_temperature_tim
     # a cold blend is the argmax; equal Q-values have no spread: the first action's angle
     assert rudder_deg(GreedyRule(temperature=0.01), [[0.0, 1.0, 0.5]]) == [0.0]
     assert blended_rudder_rad(np.zeros(3), np.radians(ANGLES_DEG), 0.5) == math.radians(-5.0)
+
+
+def test_a_lowpass_moves_the_command_that_fraction_of_the_way_to_the_angle_chosen_each_step():
+    # argmax: -5, +5, +5, +5 deg; low-passed by half: -5, 0, 2.5, 3.75 (the first step unfiltered)
+    series = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]
+    assert rudder_deg(GreedyRule(lowpass=0.5), series) == [-5.0, 0.0, 2.5, 3.75]
+    # a policy alternating between 0 and +5 deg to hold 2.5 commands about 2.5
+    held = rudder_deg(GreedyRule(lowpass=0.5), [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] * 10)[-4:]
+    assert all(1.6 <= r <= 3.4 for r in held), held
 
 
 def test_hysteresis_keeps_the_previous_action_until_another_beats_it_by_the_margin():

@@ -495,7 +495,7 @@ def test_a_policy_the_script_cannot_fly_is_refused():
         LuaOptions(mode=4)
 
 
-def test_the_scripts_blended_rudder_is_the_python_one_and_calms_the_rudder(logs):
+def test_the_scripts_blended_and_low_passed_rudder_is_the_python_one_and_calms_the_rudder(logs):
     origin, steps = logs["sinusoid"]
     plain = replay(make_policy(CONFIGS / "sinusoid.yaml", seed=5), origin, steps)
     policy = make_policy(CONFIGS / "sinusoid.yaml", seed=5, rule=GreedyRule(temperature=0.2))
@@ -503,6 +503,11 @@ def test_the_scripts_blended_rudder_is_the_python_one_and_calms_the_rudder(logs)
     blend = replay(policy, origin, steps)
     assert blend["pwm_agreement"] >= 0.99, blend
     assert blend["rudder_travel_rad"] < 0.8 * plain["rudder_travel_rad"], (blend, plain)
+    policy = make_policy(CONFIGS / "sinusoid.yaml", seed=5, rule=GreedyRule(hysteresis=0.15, lowpass=0.5))
+    assert "local LOWPASS = 0.5" in lua_script(policy)
+    smooth = replay(policy, origin, steps)
+    assert smooth["pwm_agreement"] >= 0.99 and smooth["action_agreement"] == 1.0, smooth
+    assert smooth["rudder_travel_rad"] < 0.8 * plain["rudder_travel_rad"], (smooth, plain)
 
 
 def test_the_scripts_greedy_hysteresis_is_the_python_one_and_holds_the_rudder(logs):

@@ -27,9 +27,10 @@ loader, `auv_sil.config.load_config`.
     greedy_hysteresis     0            0      (greedy flights keep the previous action when near;
                                                DQNH 0.25, DQNHE 0.15, KIND_PRESETS)
     greedy_temperature    0            0      (greedy flights blend the actions' angles; off)
+    greedy_lowpass        1            1      (the greedy rudder low-passed; off; DQNHE 0.5)
     greedy_rule_candidates -           -      (the rules the learner may choose for its kept
-                                               policy at the end; DQNHE hysteresis=0.25,
-                                               blend=0.15, blend=0.2, KIND_PRESETS)
+                                               policy at the end; DQNHE's: hysteresis 0.25 or
+                                               blend 0.15 or 0.2, low-passed, KIND_PRESETS)
     gradient_steps        1            1      (gradient steps per update due; DQNH 2, KIND_PRESETS)
     extended_state        false        true   (+ yaw rate, rudder angle)
     trainer.oracle_rule   direction    reference  (the simulated trainer's test of the rudder)
@@ -54,14 +55,14 @@ PRESETS: dict[str, dict[str, object]] = {
               "policy_selection_keep": "newest", "n_step": 1, "gradient_steps": 1,
               "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
               "learn_from_judged_only": False, "rudder_change_cost": 0.0, "rudder_change_cost_end": None,
-              "greedy_hysteresis": 0.0, "greedy_temperature": 0.0,
+              "greedy_hysteresis": 0.0, "greedy_temperature": 0.0, "greedy_lowpass": 1.0,
               "greedy_rule_candidates": ()},
     "improved": {"loss": "huber", "double_dqn": True, "max_grad_norm": 10.0, "target_tau": 0.01,
                  "target_update_steps": 1, "normalise_state": True, "policy_selection_starts": 4,
                  "policy_selection_keep": "best", "n_step": 1, "gradient_steps": 1,
                  "epsilon_decay_episodes": 20, "gamma": 0.95, "learning_rate": 1e-3,
                  "learn_from_judged_only": False, "rudder_change_cost": 2.0, "rudder_change_cost_end": None,
-                 "greedy_hysteresis": 0.0, "greedy_temperature": 0.0,
+                 "greedy_hysteresis": 0.0, "greedy_temperature": 0.0, "greedy_lowpass": 1.0,
                  "greedy_rule_candidates": ()},
 }
 """Values of the preset-controlled agent fields, per preset."""
@@ -72,8 +73,9 @@ KIND_PRESETS: dict[str, dict[str, dict[str, object]]] = {
                           "learning_rate": 5e-4, "gradient_steps": 2, "rudder_change_cost": 0.0,
                           "greedy_hysteresis": 0.25},
                  "dqnhe": {"n_step": 3, "epsilon_decay_episodes": 5, "rudder_change_cost": 1.0,
-                           "rudder_change_cost_end": 2.0, "greedy_hysteresis": 0.15,
-                           "greedy_rule_candidates": ("hysteresis=0.25", "blend=0.15", "blend=0.2")}},
+                           "rudder_change_cost_end": 2.0, "greedy_hysteresis": 0.15, "greedy_lowpass": 0.5,
+                           "greedy_rule_candidates": ("hysteresis=0.25 lowpass=0.5", "blend=0.15 lowpass=0.5",
+                                                      "blend=0.2 lowpass=0.5")}},
 }
 """Per preset, values for one agent kind over PRESETS: where a change was measured to help one
 agent and not another (n-step targets: DQNHE better on both tasks, DQNH worse). The agents that
@@ -91,11 +93,13 @@ that learn from it fly with hysteresis on the greedy choice, DQNHE also with a r
 from 1 to 2 per rad over its first 10 episodes: on the tuning seeds a cost of 2 from the start
 slowed DQNHE's convergence on the line past its bar, ramped in it did not, and with the margins
 chosen there both agents fly within their travel goals at LOS+PID's tracking (docs/results,
-"The rudder"). DQNHE's learner then chooses, at the end, its kept policy's greedy rule from
-these and its margin, by the selection starts: some of its policies swing the rudder between -5
-and +5 deg about a straight path, which only blending calms, while on the sinusoid blending
-weakens the rudder a bend needs (docs/results, "The greedy rule"). DQNH's choices from its
-selection starts did not carry to its evaluation starts, so it keeps its margin."""
+"The rudder"). DQNHE's greedy rudder is also low-passed (half way to the new angle each step:
+it alternates between neighbouring angles to hold one between them), and its learner chooses,
+at the end, its kept policy's rule from these and its margin by the selection starts: some of
+its policies swing the rudder between -5 and +5 deg about a straight path, which only blending
+calms, while on the sinusoid blending weakens the rudder a bend needs (docs/results, "The greedy
+rule"). Neither the low-pass nor a choice calmed DQNH on the tuning seeds, so it keeps its
+margin."""
 
 EXTENDED_STATE: dict[str, bool] = {"paper": False, "improved": True}
 """`guidance.extended_state` per preset, where the config leaves it unset."""
@@ -234,8 +238,13 @@ class AgentConfig:
     """Greedy flights blend: the rudder is the actions' angles weighted by softmax(Q / (this x the
     Q spread)) (`auv_sil.greedy.blended_rudder_rad`; 0: one action's angle). Either this or
     greedy_hysteresis, not both. None: from the preset."""
+    greedy_lowpass: float | None = None
+    """The greedy rudder command moves this fraction of the way from the previous command to the
+    angle chosen (a first-order low-pass filter in greedy flights; 1: off), in (0, 1]. None:
+    from the preset."""
     greedy_rule_candidates: tuple[str, ...] | None = None
-    """Greedy rules ('hysteresis=M', 'blend=T', 'argmax'; auv_sil/greedy.py) the learner may fly
+    """Greedy rules ('hysteresis=M', 'blend=T' or 'argmax', each optionally followed by
+    ' lowpass=A'; auv_sil/greedy.py) the learner may fly
     its kept policy with instead of the one above: after the last episode it flies the kept network
     from the policy-selection starts by that rule and by each of these, and keeps the calmest
     (least rudder travel) of those that lose no start and track within greedy_rule_tolerance of
@@ -305,6 +314,8 @@ class AgentConfig:
                 f"must be in [0, 1], got {self.greedy_temperature}")
         require(not (self.greedy_temperature and self.greedy_hysteresis), "greedy_temperature",
                 "a greedy rule is hysteresis or blend, not both: set greedy_hysteresis or greedy_temperature to 0")
+        require(self.greedy_lowpass is None or 0 < self.greedy_lowpass <= 1, "greedy_lowpass",
+                f"must be in (0, 1], got {self.greedy_lowpass}")
         for text in self.greedy_rule_candidates or ():
             try:
                 GreedyRule.parse(text)
@@ -320,8 +331,9 @@ class AgentConfig:
 
     @property
     def greedy_rule(self) -> GreedyRule:
-        """The greedy rule of greedy_hysteresis and greedy_temperature (resolved config)."""
-        return GreedyRule(hysteresis=self.greedy_hysteresis or 0.0, temperature=self.greedy_temperature or 0.0)
+        """The greedy rule of greedy_hysteresis, greedy_temperature and greedy_lowpass (resolved config)."""
+        return GreedyRule(hysteresis=self.greedy_hysteresis or 0.0, temperature=self.greedy_temperature or 0.0,
+                          lowpass=1.0 if self.greedy_lowpass is None else self.greedy_lowpass)
 
     @property
     def reward_source(self) -> str:
