@@ -72,12 +72,18 @@ def fly(config: Any, policy: Policy, master: str | None, episodes: int, run_dir:
         try:
             bridge.connect()
             for i, pose in enumerate(fixed_start_poses(bridge.path, config.episode, episodes), start=1):
-                step, pilot = [0], policy.pilot()
+                step, pilot, next_policy_step = [0], [policy.pilot()], [0]
 
-                def policy_rudder(obs: Any, pilot: Callable[[Any], float] = pilot) -> float:
+                def policy_rudder(obs: Any, step: list[int] = step, pilot: list = pilot,
+                                  next_policy_step: list[int] = next_policy_step) -> float:
                     nonlocal cpu_s
                     t0 = time.process_time()
-                    rudder = pilot(obs.state)
+                    if step[0] != next_policy_step[0]:
+                        # the policy steers again after a takeover: its rule starts afresh (no
+                        # hysteresis or low-pass memory of before LOS+PID steered), as the Lua script's
+                        pilot[0] = policy.pilot()
+                    next_policy_step[0] = step[0] + 1
+                    rudder = pilot[0](obs.state)
                     cpu_s += time.process_time() - t0
                     return rudder
 
