@@ -299,14 +299,20 @@ def kept_by(rows: list[dict[str, str]], keep: str) -> list[dict[str, str]]:
     policy by another rule (agent.policy_selection_keep: newest or best), from the newest network's
     columns of each row: its selection |d| and terminations, and its evaluation. Exact: the rule
     leaves training unchanged, and a kept network flies the fixed evaluation starts as it did
-    when it was the newest."""
+    when it was the newest. A row whose policy flew a greedy rule its learner chose after the last
+    episode (agent.greedy_rule_candidates: eval_greedy_rule differs from the first row's) keeps
+    its recorded evaluation where the rule keeps the network it recorded (those flights exist
+    only for that network)."""
     kept: tuple[dict[str, str], float] | None = None
     judged = []
-    for row in without_selection(rows):
+    base_rule = rows[0].get("eval_greedy_rule", "") if rows else ""
+    for recorded, row in zip(rows, without_selection(rows)):
         selection_d = float(row["selection_mean_abs_d_m"])
         if becomes_policy(row["selection_terminations"], selection_d, kept[1] if kept else None, keep):
             kept = ({**row, "policy_episode": row["episode"]}, selection_d)
         policy = kept[0] if kept else {**row, "policy_episode": row["episode"]}  # none kept: the newest
+        if recorded.get("eval_greedy_rule", "") != base_rule and policy["policy_episode"] == recorded["policy_episode"]:
+            policy = recorded
         older = policy["policy_episode"] != row["episode"]  # then the run also records the newest's evaluation
         newest = {f"newest_{k}": row[f"eval_{k}"] if older else "" for k in NEWEST_KEYS}
         judged.append({**row, **{k: policy[k] for k in EVAL_KEYS}, **newest})

@@ -127,6 +127,20 @@ def test_a_run_keeping_one_rule_gives_its_evaluations_under_the_other():
     assert kept_by(newest, "newest")[2]["eval_mean_abs_d_m"] == "3.0"
 
 
+def test_a_greedy_rule_chosen_after_the_last_episode_keeps_its_recorded_evaluation_when_rejudged():
+    def row(episode, policy_episode, d, rule, newest_d="", selection_d=1.5):
+        return {"episode": str(episode), "policy_episode": str(policy_episode), "eval_mean_abs_d_m": str(d),
+                "eval_rms_cross_track_m": str(d + 1), "eval_terminations": "path_end path_end",
+                "selection_mean_abs_d_m": str(selection_d), "selection_terminations": "path_end path_end",
+                "newest_mean_abs_d_m": str(newest_d), "newest_rms_cross_track_m": str(newest_d + 1) if newest_d != "" else "",
+                "newest_terminations": "path_end path_end" if newest_d != "" else "", "eval_greedy_rule": rule}
+    # episode 10's network kept from then on; after episode 15 its rule was chosen: blend, 1.8 m
+    rows = [row(5, 5, 2.0, "hysteresis=0.15"), row(10, 10, 1.6, "hysteresis=0.15"),
+            row(15, 10, 1.8, "blend=0.2", newest_d=1.9, selection_d=2.5)]
+    assert kept_by(rows, "best")[2]["eval_mean_abs_d_m"] == "1.8"  # its own flights, not episode 10's 1.6
+    assert [r["eval_mean_abs_d_m"] for r in kept_by(rows, "newest")] == ["2.0", "1.6", "1.9"]  # another network
+
+
 def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_overrides(tmp_path):
     out = tmp_path / "ablation"
     done = subprocess.run([sys.executable, "-m", "auv_sil", "experiment", "--quick", "--ablation", "current",
