@@ -156,14 +156,17 @@ def test_after_the_last_episode_the_kept_policy_flies_the_calmest_greedy_rule_th
 
 
 def test_a_greedy_rule_that_is_none_is_refused_in_one_line(tmp_path):
-    for setting, says in (("agent.greedy_rule_candidates=[blend=2]", "blend temperature must be in [0, 1]"),
-                          ("agent.greedy_rule_candidates=[calm]", "is not a greedy rule"),
-                          ("agent.greedy_temperature=0.2", "hysteresis or blend, not both")):
-        done = learn(tmp_path, 9, "--agent", "dqnhe", "--episodes", "1", "--set", setting,
-                     *(["--set", "agent.greedy_hysteresis=0.1"] if "temperature" in setting else []))
-        assert done.returncode == 2, done.stderr[-2000:]
-        (line,) = done.stderr.strip().splitlines()
-        assert says in line and "greedy" in line and "Traceback" not in line, line
+    from auv_sil.config import ConfigError, load_config
+    done = learn(tmp_path, 9, "--agent", "dqnhe", "--episodes", "1", "--set", "agent.greedy_rule_candidates=[calm]")
+    assert done.returncode == 2, done.stderr[-2000:]
+    (line,) = done.stderr.strip().splitlines()
+    assert "greedy_rule_candidates" in line and "is not a greedy rule" in line and "Traceback" not in line, line
+    for settings, says in ((["agent.greedy_rule_candidates=[blend=2]"], "blend temperature must be in [0, 1]"),
+                           (["agent.greedy_lowpass=0"], "must be in (0, 1]"),
+                           (["agent.greedy_temperature=0.2", "agent.greedy_hysteresis=0.1"], "hysteresis or blend, not both")):
+        with pytest.raises(ConfigError) as refused:
+            load_config(CONFIGS / "line.yaml", settings)
+        assert says in str(refused.value) and "agent.greedy" in str(refused.value), refused.value
 
 
 def test_without_policy_selection_every_evaluation_judges_the_newest_network(tmp_path, sim):
