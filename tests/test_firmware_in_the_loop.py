@@ -77,7 +77,8 @@ def test_up_with_the_firmware_learns_through_it(tmp_path):
 def test_the_exported_lua_policy_loads_and_steers_inside_real_ardurover(tmp_path):
     """`auv-sil export --lua` in the firmware's scripts/ (SCR_ENABLE 1): ArduRover runs it, it says
     it is loaded, and once armed in the mode it was exported for (MANUAL here: the probe holds the
-    throttle by RC override) it takes the steering servo and steers along the path."""
+    throttle by RC override) it takes the steering servo and steers along the path, by a blended,
+    low-passed greedy rule."""
     import socket
 
     from conftest import CONFIGS
@@ -92,7 +93,9 @@ def test_the_exported_lua_policy_loads_and_steers_inside_real_ardurover(tmp_path
     try:
         learned = subprocess.run([sys.executable, "-m", "auv_sil", "learn", "--config", str(CONFIGS / "line.yaml"),
                                   "--agent", "dqne", "--episodes", "3", "--master", master, "--run-dir",
-                                  str(tmp_path / "run"), "--set", "episode.eval_every=3", "--set", "path.length_m=40"],
+                                  str(tmp_path / "run"), "--set", "episode.eval_every=3", "--set", "path.length_m=40",
+                                  # the greedy rule with the most Lua in it: a blend (math.exp), low-passed
+                                  "--set", "agent.greedy_temperature=0.2", "--set", "agent.greedy_lowpass=0.5"],
                                  cwd=tmp_path, capture_output=True, text=True, timeout=300)
     finally:
         sim.send_signal(2)
@@ -101,6 +104,7 @@ def test_the_exported_lua_policy_loads_and_steers_inside_real_ardurover(tmp_path
     exported = subprocess.run([sys.executable, "-m", "auv_sil", "export", "--lua", "--lua-mode", "0",
                                str(tmp_path / "run"), str(tmp_path / "policy.lua")], capture_output=True, text=True)
     assert exported.returncode == 0, exported.stderr
+    assert "local BLEND_TEMPERATURE = 0.2" in (tmp_path / "policy.lua").read_text()
     result = subprocess.run(
         ["timeout", "420", "unshare", "-n", sys.executable, str(REPO / "tests/firmware_probe.py"),
          "--ardupilot", str(TREE), "--workdir", str(tmp_path / "fw"), "--drive-s", "25",
