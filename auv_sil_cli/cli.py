@@ -402,7 +402,7 @@ def run_up(args: argparse.Namespace) -> dict[str, Any]:
     needs_terminal(args.trainer)
 
     from auv_sil_cli.launcher import run_up as up
-    from learner.training import run_name  # (torch: seconds; after the checks of what the user typed)
+    from learner.runs import run_name  # torch-free: `up` itself trains nothing
 
     run_dir = Path(args.run_dir or Path("runs") / run_name(config))
     if firmware is not None:  # the firmware flies our REMUS: its cruise, not a fast boat's

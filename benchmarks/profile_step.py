@@ -13,12 +13,19 @@ up; `learner: all` is the whole episode loop. The simulator's and the station's 
 The wrapper costs ~1 us per timed call (a few per step), included in the figures.
 
     python benchmarks/profile_step.py [--task line] [--agent dqnhe] [--episodes 6] [--set K=V]...
+                                      [--cprofile N]
+
+--cprofile N: run the simulator and the station under cProfile and the learner's loop too, and
+print each process's N functions of most own time, in us per step (cProfile's overhead inflates
+small calls: read these for where the time goes, the table above for how much there is).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import cProfile
+import pstats
 import datetime
 import json
 import os
@@ -86,12 +93,25 @@ def proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def print_top(path: Path, name: str, steps: int, count: int) -> None:
+    """A process's `count` functions of most own time, us per step (start-up included for the
+    children: it is small beside thousands of steps, and the hot loop is what stands out)."""
+    stats = pstats.Stats(str(path)).stats
+    rows = sorted(((tt, ct, nc, f"{Path(f).name}:{line}({fn})") for (f, line, fn), (_, nc, tt, ct, _) in stats.items()),
+                  reverse=True)[:count]
+    print(f"cProfile, {name}: own us/step, cumulative us/step, calls/step, function")
+    for tt, ct, nc, where in rows:
+        print(f"  {1e6 * tt / steps:8.1f} {1e6 * ct / steps:8.1f} {nc / steps:7.2f}  {where}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="line", choices=["line", "sinusoid"])
     ap.add_argument("--agent", default="dqnhe", choices=["dqne", "dqnh", "dqnhe"])
     ap.add_argument("--episodes", type=int, default=6)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V")
+    ap.add_argument("--cprofile", type=int, default=0, metavar="N",
+                    help="profile every process with cProfile and print its N top functions by own time")
     args = ap.parse_args()
 
     config_path = REPO / "configs" / f"{args.task}.yaml"
@@ -103,6 +123,10 @@ def main() -> None:
     meter = Meter()
     with tempfile.TemporaryDirectory(prefix="profile-step-") as tmp:
         stack = Stack(Path(tmp))  # the launcher's: logs in tmp/logs, stopped by PID
+        if args.cprofile:  # each child writes its profile when SIGINT ends it
+            stack.start = lambda name, argv: stack.start_command(
+                name, [sys.executable, "-m", "cProfile", "-o", str(Path(tmp) / f"{name}.prof"), "-m", "auv_sil", *argv])
+        profiler = cProfile.Profile() if args.cprofile else None
         try:
             children = {"sim": stack.start("sim", ["sim", *common, "--lockstep", "--out", f"udpout:127.0.0.1:{vehicle_port}",
                                                     "--tlog", str(Path(tmp) / "sim.tlog")]).proc}
@@ -124,11 +148,19 @@ def main() -> None:
             for label, cls, name in PARTS:
                 meter.wrap(label, cls, name)
             wall0 = time.perf_counter()
+            if profiler:
+                profiler.enable()
             summary = learner.run(args.episodes)
+            if profiler:
+                profiler.disable()
             wall = time.perf_counter() - wall0
             children_cpu = {n: proc_cpu_s(p.pid) - at_first_step[n] for n, p in children.items()}
         finally:
             stack.stop()
+        if profiler:
+            profiler.dump_stats(str(Path(tmp) / "learner.prof"))
+            for name in ("learner", *children):
+                print_top(Path(tmp) / f"{name}.prof", name, summary["steps"], args.cprofile)
     steps = summary["steps"]
     rows = [{"part": label, "us_per_step": round(meter.ns[label] / 1e3 / steps, 1), "calls": meter.calls[label]}
             for label, _, _ in PARTS]

@@ -41,6 +41,7 @@ from learner import checkpoint as checkpoints
 from learner.checkpoint import CheckpointError
 from learner.credit import HumanCredit, apply_human_reward
 from learner.dqn import DQNAgent, copy_params, paired
+from learner.runs import run_name  # noqa: F401 (re-exported)
 from learner.station_link import StationLink
 from autopilot_bridge.rudder_activity import rudder_activity
 
@@ -87,10 +88,6 @@ def new_agent(config: Any) -> DQNAgent:
     """The untrained agent the config describes (what a checkpoint for it must fit)."""
     task, extended = config.path.task, config.guidance.extended_state
     return DQNAgent(config.agent, state_dim(task, extended), state_scale(task, extended))
-
-
-def run_name(config: Any) -> str:
-    return f"{config.path.task}__{config.agent.kind}__{config.agent.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 @dataclass
