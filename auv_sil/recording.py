@@ -86,7 +86,9 @@ import numpy as np
 # The SDK warns on every file opened without a footer (our default, see above); keep its other
 # warnings. Must be set before rerun is imported; a RUST_LOG of the user's wins.
 os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
-import rerun as rr  # noqa: E402
+from auv_sil.lazy_import import lazy  # noqa: E402
+
+rr = lazy("rerun", globals(), "rr")  # imported when a recorder first records (not with recording off)
 
 from auv_sil.mav import mavlink as _mav  # noqa: E402
 from auv_sil.recording_layout import EARLIER_TRACKS, GRID_M, default_blueprint  # noqa: E402
@@ -126,10 +128,9 @@ TRACK_POINTS = 256
 """The current episode's track is thinned to at most about this many points."""
 TRACK_EVERY = 10
 """Re-send the current episode's track every this many new points."""
-LEVELS = {"CRITICAL": rr.TextLogLevel.CRITICAL, "ERROR": rr.TextLogLevel.ERROR,
-          "WARN": rr.TextLogLevel.WARN, "WARNING": rr.TextLogLevel.WARN,
-          "INFO": rr.TextLogLevel.INFO, "DEBUG": rr.TextLogLevel.DEBUG,
-          "TRACE": rr.TextLogLevel.TRACE}
+LEVELS = {"CRITICAL": "CRITICAL", "ERROR": "ERROR", "WARN": "WARN", "WARNING": "WARN", "INFO": "INFO",
+          "DEBUG": "DEBUG", "TRACE": "TRACE"}
+"""Log level names -> the name of their rerun.TextLogLevel."""
 
 
 def new_recording_id() -> str:
@@ -726,9 +727,8 @@ class Recorder:
 
 
 def _level(level: str | int) -> rr.TextLogLevel:
-    if isinstance(level, int):
-        return LEVELS[logging.getLevelName(level)] if logging.getLevelName(level) in LEVELS else rr.TextLogLevel.INFO
-    return LEVELS.get(str(level).upper(), rr.TextLogLevel.INFO)
+    name = logging.getLevelName(level) if isinstance(level, int) else str(level).upper()
+    return getattr(rr.TextLogLevel, LEVELS.get(name, "INFO"))
 
 
 def _port_of(url: str) -> int:

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import rerun.blueprint as rrb
+from auv_sil.lazy_import import lazy
+
+rrb = lazy("rerun.blueprint", globals(), "rrb")  # rerun is imported when a layout is first built
 
 GRID_M = 10.0
 """Spacing of the scene's grid lines (world/grid), m."""
