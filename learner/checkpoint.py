@@ -55,12 +55,15 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
-import torch
 import yaml
 
 from auv_sil.config import config_to_dict
 from auv_sil.greedy import GreedyRule
+from auv_sil.lazy_import import lazy
+from learner import torch_file
 from learner.dqn import CHECKPOINT_FORMAT, DQNAgent, as_arrays, as_tensors
+
+torch = lazy("torch", globals(), "torch")  # reading: torch.load; writing needs no torch (torch_file)
 
 MAGIC = "auv-sil learner checkpoint"
 VERSION = 4
@@ -119,7 +122,7 @@ def write(path: Path, payload: dict[str, Any]) -> None:
     """Write atomically (temp file, fsync, rename): a crash leaves the previous file intact."""
     tmp = path.with_name(path.name + ".tmp")
     try:
-        torch.save(as_tensors(payload), tmp)
+        torch_file.save(payload, tmp)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)

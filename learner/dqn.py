@@ -7,10 +7,12 @@ bit-identically. The three agents differ only in which replay reward column they
 
 The network lives in numpy (float32), forward, backward and Adam included. For a 2-64-64-7 MLP
 and batches of 64, torch's per-operation dispatch costs more than the arithmetic: the same update
-in numpy is ~4x faster (benchmarks/README.md, bench_training.py). torch still draws the initial
-weights (nn.Linear's init, so a seed gives the same network as a torch DQN would) and is the
-oracle in tests/test_dqn.py, which checks the numpy update against torch's autograd + Adam.
-`DQNAgent.q_network` exports the current weights as a torch module.
+in numpy is ~4x faster (benchmarks/README.md, bench_training.py). The initial weights are
+torch's nn.Linear init drawn in numpy (`initial_params`, bit for bit: a seed gives the same
+network as a torch DQN would), and checkpoints are written by learner/torch_file.py, so that a
+training learner never imports torch (~0.7 s of CPU per process). torch stays the oracle in
+tests/test_dqn.py (the init, and the numpy update against its autograd + Adam);
+`DQNAgent.q_network` exports the current weights as a torch module (learner/torch_network.py).
 
 The caller (the training loop) owns the environment:
 
@@ -31,11 +33,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-import torch.nn as nn
 
+from auv_sil.lazy_import import lazy
 from auv_sil.mlp import Params, forward, forward_keeping_inputs  # noqa: F401 (re-exported)
+from learner import torch_file
 from learner.replay import ReplayBuffer
+
+torch = lazy("torch", globals(), "torch")  # for exports and reading torch files, never in training
 
 if TYPE_CHECKING:  # only a type here; importing sections before auv_sil.config is circular
     from auv_sil.sections.agent import AgentConfig
@@ -44,40 +48,27 @@ CHECKPOINT_FORMAT = 2  # 2: numpy network and Adam state (1 held torch state_dic
 
 
 
-class QNetwork(nn.Module):
-    """The MLP as a torch module: draws the initial weights and is what `DQNAgent.q_network`
-    exports."""
-
-    def __init__(self, state_dim: int, n_actions: int, hidden_sizes: tuple[int, ...] = (64, 64)):
-        super().__init__()
-        layers: list[nn.Module] = []
-        width = state_dim
-        for hidden in hidden_sizes:
-            layers += [nn.Linear(width, hidden), nn.ReLU()]
-            width = hidden
-        layers.append(nn.Linear(width, n_actions))
-        self.network = nn.Sequential(*layers)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.network(x)
-
-
-def params_of(module: QNetwork) -> Params:
-    """A torch QNetwork's weights as numpy Params (copied)."""
-    linears = [m for m in module.network if isinstance(m, nn.Linear)]
-    return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in linears]
-
-
-def module_of(params: Params) -> QNetwork:
-    """Numpy Params as a torch QNetwork (copied)."""
-    sizes = [W.shape for W, _ in params]
-    module = QNetwork(sizes[0][0], sizes[-1][1], tuple(out for _, out in sizes[:-1]))
-    linears = [m for m in module.network if isinstance(m, nn.Linear)]
-    with torch.no_grad():
-        for m, (W, b) in zip(linears, params):
-            m.weight.copy_(torch.from_numpy(W.T))
-            m.bias.copy_(torch.from_numpy(b))
-    return module
+def initial_params(seed: int, sizes: list[int]) -> Params:
+    """The weights torch.manual_seed(seed) and then nn.Linear(sizes[i], sizes[i + 1]) for each layer
+    draw, in numpy, bit for bit (tests/test_dqn.py compares them with torch's for several seeds
+    and shapes). nn.Linear's init is kaiming_uniform_(a=sqrt(5)) on the weight, then U(-1/sqrt(fan_in),
+    1/sqrt(fan_in)) on the bias; torch's uniform_ on the CPU takes one 32-bit word of its mt19937 per
+    element, in order, keeps its low 24 bits as x in [0, 1) and returns from + x (to - from) in
+    double, rounded to float32. Its mt19937 is seeded as std::mt19937 with the seed's low 32 bits,
+    which is what numpy's legacy RandomState does with a 32-bit seed."""
+    words = np.random.RandomState(seed & 0xFFFFFFFF)
+    gain = math.sqrt(2.0 / (1 + math.sqrt(5) ** 2))  # torch.nn.init.calculate_gain("leaky_relu", sqrt(5))
+    params = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        drawn = []
+        for shape, bound in (((fan_out, fan_in), math.sqrt(3.0) * (gain / math.sqrt(fan_in))),
+                             ((fan_out,), 1.0 / math.sqrt(fan_in))):
+            low, high = np.float32(-bound), np.float32(bound)
+            raw = words.randint(0, 1 << 32, size=math.prod(shape), dtype=np.uint32)
+            unit = (raw & np.uint32((1 << 24) - 1)).astype(np.float64) * 2.0 ** -24
+            drawn.append((unit * np.float64(high - low) + np.float64(low)).astype(np.float32).reshape(shape))
+        params.append((drawn[0].T.copy(), drawn[1]))  # torch's weight is (out, in); ours (in, out)
+    return params
 
 
 def copy_params(params: Params) -> Params:
@@ -195,9 +186,7 @@ class DQNAgent:
         self.rng = np.random.default_rng(act_seed)
         self.replay = ReplayBuffer(cfg.replay_capacity, state_dim, seed=replay_seed)
 
-        with torch.random.fork_rng(devices=[]):  # seed the init without touching global state
-            torch.manual_seed(cfg.seed)
-            self._set_params(params_of(QNetwork(state_dim, self.n_actions, cfg.hidden_sizes)))
+        self._set_params(initial_params(cfg.seed, [state_dim, *cfg.hidden_sizes, self.n_actions]))
         self.target_flat, self.target_params = flat_params(self.params)
         self.optimizer = Adam(self.flat.size, cfg.learning_rate)
         self._batch_offsets = np.arange(cfg.batch_size) * self.n_actions  # row starts in a flattened (batch, n_actions)
@@ -214,13 +203,17 @@ class DQNAgent:
         self.flat_grad, self.grads = flat_params(params)
 
     @property
-    def q_network(self) -> QNetwork:
+    def q_network(self) -> Any:
         """The online network's current weights as a torch module (a copy: for export, tests)."""
+        from learner.torch_network import module_of
+
         return module_of(self.params)
 
     @property
-    def target_network(self) -> QNetwork:
+    def target_network(self) -> Any:
         """The target network's current weights as a torch module (a copy)."""
+        from learner.torch_network import module_of
+
         return module_of(self.target_params)
 
     # ---- acting ---------------------------------------------------------------------------
@@ -391,7 +384,7 @@ class DQNAgent:
 
     def save(self, path: str | Path) -> None:
         """Write a checkpoint that `torch.load(path)` reads with its safe default (weights_only)."""
-        torch.save(as_tensors(self.state_dict()), path)
+        torch_file.save(self.state_dict(), path)
 
     def load(self, path: str | Path) -> None:
         """Restore a checkpoint written by `save`."""

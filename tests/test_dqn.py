@@ -5,6 +5,9 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +15,10 @@ import torch
 import torch.nn.functional as F
 
 from auv_sil.config import ConfigError, load_config
-from learner.dqn import DQNAgent, QNetwork
+from learner.dqn import DQNAgent, initial_params
+from learner.torch_network import QNetwork, params_of
 
+REPO = Path(__file__).resolve().parents[1]
 LEFT, RIGHT = 0, 6  # -20 deg and +20 deg in the default action set
 
 
@@ -264,6 +269,39 @@ def test_rudder_angle_of_each_action():
         agent.rudder_angle_rad(3)
     with pytest.raises(IndexError):
         agent.rudder_angle_rad(-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 123, 2**31 + 5, 2**32 + 7])
+@pytest.mark.parametrize("sizes", [[2, 64, 64, 7], [4, 8, 16, 8, 5], [3, 1]])
+def test_the_first_weights_are_torchs_nn_linear_init_drawn_in_numpy(seed, sizes):
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torchs = params_of(QNetwork(sizes[0], sizes[-1], tuple(sizes[1:-1])))
+    ours = initial_params(seed, sizes)
+    assert len(ours) == len(torchs)
+    for (w, b), (tw, tb) in zip(ours, torchs):
+        assert w.dtype == b.dtype == np.float32
+        assert np.array_equal(w, tw) and np.array_equal(b, tb)
+
+
+def test_training_and_checkpointing_never_import_torch(tmp_path):
+    """torch costs a learner process ~0.7 s of CPU to import: training and its checkpoints do
+    without it (the weights' init and the checkpoint file are numpy's)."""
+    script = ("import sys\n"
+              "from auv_sil.config import load_config\n"
+              "from learner.training import new_agent\n"
+              "agent = new_agent(load_config('configs/line.yaml', []))\n"
+              "agent.observe([0.1] * agent.state_dim, 1, -0.5, [0.2] * agent.state_dim, False)\n"
+              f"agent.save({str(tmp_path / 'agent.pt')!r})\n"
+              "print('torch' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "False"
+    from learner.training import new_agent
+
+    agent = new_agent(load_config(str(REPO / "configs" / "line.yaml"), []))
+    agent.load(tmp_path / "agent.pt")  # torch.load reads what numpy wrote
+    assert agent.steps == 1 and len(agent.replay) == 1
 
 
 def test_network_shape_follows_hidden_sizes():
