@@ -27,6 +27,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -156,9 +157,10 @@ def run_baseline(task: str, out: Path, episodes: int, overrides: tuple[str, ...]
 
 
 def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None = None,
-          progress_every_s: float = 30.0) -> list[dict[str, Any]]:
+          progress_every_s: float = 30.0, alongside: list[Callable[[], Any]] = ()) -> list[dict[str, Any]]:
     """Run every job, `workers` at a time, with a progress line per finished job and, every
-    `progress_every_s`, one over the whole sweep (episodes done, rate, ETA)."""
+    `progress_every_s`, one over the whole sweep (episodes done, rate, ETA). `alongside`: calls
+    (the baselines) run locally in the same pool, first; their results are not returned."""
     plan.out.mkdir(parents=True, exist_ok=True)
     stop = threading.Event()
     monitor = threading.Thread(target=_report_progress, args=(plan, progress_every_s, stop), daemon=True)
@@ -166,16 +168,17 @@ def sweep(plan: Plan, workers: int, backend: str = "local", address: str | None 
     try:
         if backend == "ray":
             return _sweep_ray(plan, address)
-        return _sweep_local(plan, workers)
+        return _sweep_local(plan, workers, alongside)
     finally:
         stop.set()
         monitor.join()
 
 
-def _sweep_local(plan: Plan, workers: int) -> list[dict[str, Any]]:
+def _sweep_local(plan: Plan, workers: int, alongside: list[Callable[[], Any]] = ()) -> list[dict[str, Any]]:
     results: list[dict[str, Any]] = []
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=workers) as pool:
+        side = [pool.submit(call) for call in alongside]  # short: a worker then takes a job
         futures = {pool.submit(run_job, job, plan.out, plan.eval_every): job for job in plan.jobs}
         for n, future in enumerate(as_completed(futures), start=1):
             job = futures[future]
@@ -183,6 +186,8 @@ def _sweep_local(plan: Plan, workers: int) -> list[dict[str, Any]]:
             results.append(result)
             print(f"[{n}/{len(plan.jobs)}] {job.name} done ({result['wall_s']:.0f} s); "
                   f"elapsed {(time.monotonic() - started) / 60:.1f} min", file=sys.stderr, flush=True)
+        for future in side:
+            future.result()
     return results
 
 
@@ -586,10 +591,17 @@ def run_experiment(plan: Plan, workers: int, backend: str, address: str | None,
     """Run the plan's jobs and baselines, write the table and figures; `recording(plan)` writes
     the sweep's rerun recording (learner/experiment_rerun.py: record_figures), when given."""
     started, cpu_at_start = time.monotonic(), os.times()
-    results = sweep(plan, workers, backend, address, progress_every_s)
+    tasks = sorted({j.task for j in plan.jobs}) if plan.baseline_episodes else []
+    # the baselines (a simulator and LOS+PID each) run in the sweep's pool beside the runs: they
+    # write their files in plan.out/baseline, which the calls below then read
+    alongside = [call for task in tasks for call in (
+        partial(run_baseline, task, plan.out, plan.baseline_episodes, plan.overrides),
+        partial(run_baseline, task, plan.out, evaluation_starts(task, plan.overrides), plan.overrides,
+                eval_starts=True))]
+    results = sweep(plan, workers, backend, address, progress_every_s, alongside)
     baselines, same_start = {}, {}
     if plan.baseline_episodes:
-        for task in sorted({j.task for j in plan.jobs}):
+        for task in tasks:
             baselines[task] = run_baseline(task, plan.out, plan.baseline_episodes, plan.overrides)
             same_start[task] = run_baseline(task, plan.out, evaluation_starts(task, plan.overrides),
                                             plan.overrides, eval_starts=True)

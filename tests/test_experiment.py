@@ -157,15 +157,17 @@ def test_quick_ablation_gives_a_table_row_and_a_dot_per_level_with_the_sweeps_ov
 
 
 def test_a_killed_sweep_leaves_no_process_of_its_runs_or_its_baseline_behind(tmp_path):
-    # the run (up, its sim and learner), then the LOS+PID baseline (a sim and `follow`): SIGKILL
-    # the sweep while the baseline flies, and nothing it started may be left
+    # the LOS+PID baselines (a sim and `follow` each) first, then the run (up, its sim and
+    # learner), in one pool: SIGKILL the sweep once the run has started after a baseline, and
+    # nothing it started may be left
     sweep = subprocess.Popen([sys.executable, "-m", "auv_sil", "experiment", "--tasks", "line", "--agents", "dqne",
                               "--seeds", "1", "--episodes-line", "1", "--out", str(tmp_path / "sweep")],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         seen: dict[int, str] = {}
         deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and sweep.poll() is None and " follow " not in " ".join(seen.values()):
+        while time.monotonic() < deadline and sweep.poll() is None and not all(
+                f" {command} " in " ".join(seen.values()) for command in ("up", "follow", "learn")):
             seen.update({p: command_of(p) for p in descendants(sweep.pid) if p not in seen})
             time.sleep(0.1)
         started = " ".join(seen.values())
