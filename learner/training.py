@@ -57,7 +57,8 @@ GREEDY_RULES = ["episode", "policy_episode", "greedy_rule", "mean_abs_d_m", "rms
 """greedy_rules.csv columns (agent.greedy_rule_candidates): one row per rule the kept network
 (trained up to policy_episode) flew from the selection starts after the last episode; eligible:
 it lost no start and tracked within greedy_rule_tolerance of the config's rule (the first row);
-chosen: the one the policy flies from then on."""
+chosen: the one the policy flies from then on. steps: the steps flown (0 for the config's rule on a
+lockstep simulator: its figures are the kept network's own selection flight's)."""
 CHECKPOINT = "checkpoint.pt"
 TERMINAL = ("path_end", "corridor", "geofence")
 EVALS = ["episode", "eval_mean_abs_d_m", "eval_rms_cross_track_m", "eval_terminations", "eval_steps",
@@ -124,6 +125,7 @@ class Learner:
         self.policy_selection_d: float | None = None  # its mean |d| from the selection starts (None: unknown)
         self.policy_rule: GreedyRule | None = None  # the greedy rule chosen for it (None: the config's)
         self.policy_evaluation: tuple[tuple[int, str], dict[str, Any]] | None = None  # ((episode, rule), figures)
+        self.policy_selection_flight: dict[str, Any] | None = None  # the kept network's selection flight (this process's)
         self.episodes_planned: int | None = None  # run()'s episodes: the last one ends with the rule's choice
         self._checkpointed: tuple[int, int, int] | None = None  # (episode, steps, updates) on disk
         self.paused_s = 0.0  # vehicle time spent paused (no learning)
@@ -348,6 +350,7 @@ class Learner:
                           self.agent.cfg.policy_selection_keep):
             self.policy_episode, self.policy_params = self.episode, copy_params(self.agent.params)
             self.policy_selection_d, self.policy_rule = flown["mean_abs_d_m"], None
+            self.policy_selection_flight = flown
         log.info("policy selection after episode %d: mean|d| %.2f m (%s); policy: episode %s", self.episode,
                  flown["mean_abs_d_m"], flown["terminations"], self.policy_episode)
         return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],
@@ -365,8 +368,13 @@ class Learner:
         rules = [cfg.greedy_rule]
         rules += [r for r in map(GreedyRule.parse, cfg.greedy_rule_candidates) if r not in rules]
         poses = selection_start_poses(self.bridge.path, self.config.episode, cfg.policy_selection_starts)
-        flown = [self._fly_greedy(poses, SELECTION_NOISE_SEED, self.policy_params, stop_at_lost=True, rule=rule)
-                 for rule in rules]
+        # the config's rule is what selection flew the kept network by, from these starts: on a
+        # lockstep simulator that flight's figures stand (the same network, starts, noise seeds
+        # and steps fly the same), with 0 steps flown; after a resume it is flown again
+        again = self.policy_selection_flight if self.bridge.lockstep else None
+        flown = [{**again, "steps": 0} if i == 0 and again is not None else
+                 self._fly_greedy(poses, SELECTION_NOISE_SEED, self.policy_params, stop_at_lost=True, rule=rule)
+                 for i, rule in enumerate(rules)]
         limit = flown[0]["mean_abs_d_m"] * (1 + cfg.greedy_rule_tolerance)
         eligible = [i for i, f in enumerate(flown)
                     if i == 0 or (not lost_start(f["terminations"], f["mean_abs_d_m"]) and f["mean_abs_d_m"] <= limit)]

@@ -144,6 +144,11 @@ def test_after_the_last_episode_the_kept_policy_flies_the_calmest_greedy_rule_th
     first, last = evaluations(run_dir)
     assert first["eval_greedy_rule"] == "argmax" and last["eval_greedy_rule"] == chosen["greedy_rule"]
     assert int(last["selection_steps"]) > sum(int(r["steps"]) for r in rules)  # the newest's selection too
+    # the config's rule is the kept network's own selection flight: not flown again on a lockstep sim
+    (kept,) = [e for e in (first, last) if e["episode"] == rules[0]["policy_episode"]]
+    assert rules[0]["steps"] == "0" and all(int(r["steps"]) > 0 for r in rules[1:])
+    assert (rules[0]["mean_abs_d_m"], rules[0]["terminations"]) == (kept["selection_mean_abs_d_m"],
+                                                                    kept["selection_terminations"])
 
     from learner import checkpoint
     from learner.training import new_agent
