@@ -47,6 +47,9 @@ class ReplayBuffer:
         self.next_states = np.zeros((capacity, state_dim), dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
         self.judged = np.zeros(capacity, dtype=bool)  # a human reward reached this transition
+        # the transition starts where the one before it (id - 1) ended: n-step returns run on
+        # through it (worked out once here, not per sampled row and step)
+        self.follows = np.zeros(capacity, dtype=bool)
         self.next_id = 0  # id of the next transition added; slot = id % capacity
         self.rng = np.random.default_rng(seed)
 
@@ -67,6 +70,9 @@ class ReplayBuffer:
         self.next_states[slot] = next_state
         self.dones[slot] = float(done)
         self.judged[slot] = human_reward != 0.0 if judged is None else judged
+        previous = (self.next_id - 1) % self.capacity
+        self.follows[slot] = self.next_id > 0 and previous != slot and bool(
+            np.all(self.states[slot] == self.next_states[previous]))
         transition_id = self.next_id
         self.next_id += 1
         return transition_id
@@ -131,7 +137,7 @@ class ReplayBuffer:
             follower = ids + k
             extends &= follower < self.next_id
             follower_slot = follower % self.capacity
-            extends &= np.all(self.states[follower_slot] == self.next_states[last], axis=1)
+            extends &= self.follows[follower_slot]  # where extending, `last` is the follower's predecessor
             rows = np.flatnonzero(extends)
             returns[rows] += discounts[rows] * self.rewards_of(follower_slot[rows], reward_source, human_weight)
             discounts[rows] *= np.float32(gamma)
@@ -179,4 +185,9 @@ class ReplayBuffer:
         # checkpoints from before the judged column: a verdict that summed to 0 is taken as none
         self.judged[:] = False
         self.judged[:n] = np.asarray(state["judged"]) if "judged" in state else self.human_rewards[:n] != 0
+        # follows, from the rows themselves (the oldest row's predecessor is gone: never a follower)
+        ids = self.next_id - n + np.arange(n)
+        slots, previous = ids % self.capacity, (ids - 1) % self.capacity
+        self.follows[:] = False
+        self.follows[slots[1:]] = np.all(self.states[slots[1:]] == self.next_states[previous[1:]], axis=1)
         self.rng.bit_generator.state = state["rng_state"]

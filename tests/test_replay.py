@@ -290,3 +290,14 @@ def test_n_step_rows_across_the_ring_wrap_follow_ids_not_slots():
     buffer = ReplayBuffer(capacity=4, state_dim=1, seed=0)
     chain(buffer, [1.0, 1.0, 1.0, 1.0, 1.0, 2.0])  # ids 0..5; slots hold 2, 3, 4, 5
     assert row_of(buffer, 3, n_step=3, gamma=0.5) == (1.0 + 0.5 * 1.0 + 0.25 * 2.0, 6.0, 0.0, 0.125)
+
+
+def test_a_restored_buffer_cuts_its_n_step_rows_where_the_original_does():
+    buffer = ReplayBuffer(capacity=6, state_dim=1, seed=0)
+    chain(buffer, [1.0, 2.0, 4.0])
+    chain(buffer, [1.0, 2.0, 4.0, 8.0], start=10.0)  # a new episode, wrapping the ring: ids 1..6 stored
+    restored = ReplayBuffer(capacity=6, state_dim=1, seed=1)
+    restored.load_state_dict(buffer.state_dict())
+    for transition_id in range(1, 7):
+        assert row_of(restored, transition_id, n_step=3, gamma=0.5) == row_of(buffer, transition_id, n_step=3, gamma=0.5)
+    assert row_of(restored, 2, n_step=3, gamma=0.5) == (4.0, 3.0, 0.0, 0.5)  # cut where the new episode starts
