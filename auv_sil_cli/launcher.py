@@ -260,10 +260,13 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
         stack.stop(first="learner")
         for s, handler in previous.items():
             signal.signal(s, handler)
-    if stack.interrupted:
-        log.warning("interrupted: the stack is stopped")
     learner, station = stack.child("learner"), stack.child("station")
     learner_summary = last_json(learner.log_text()) if learner else None
+    # Q stops the learner through the station; the learner can exit before `supervise` sees the
+    # console quit, so its own word counts too: a run stopped from outside is interrupted.
+    interrupted = stack.interrupted or bool(learner_summary and learner_summary.get("interrupted"))
+    if interrupted:
+        log.warning("interrupted: the stack is stopped")
     recording = None
     parts = sorted(run_dir.glob("recording.*.rrd"))
     if save is not None and parts:
@@ -273,7 +276,7 @@ def run_up(config_path: str | None, overrides: list[str], agent: str, trainer: s
     return {
         "recording": recording or [str(p) for p in parts],
         "command": "up", "agent": agent, "trainer": trainer, "run_dir": str(run_dir),
-        "interrupted": stack.interrupted, "wall_time_s": round(time.monotonic() - started, 2),
+        "interrupted": interrupted, "wall_time_s": round(time.monotonic() - started, 2),
         "learner": learner_summary,
         "station": last_json(station.log_text()) if station is not None and station.log_path else None,
         "sim": last_json(sim.log_text()),

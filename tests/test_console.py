@@ -117,24 +117,29 @@ def test_lockstep_presses_credited_pause_takes_no_step_and_ctrl_c_stops_everythi
 
 
 def test_the_console_says_when_the_learner_evaluates_and_sends_no_press_then(tmp_path):
-    # greedy evaluations after every episode of a short path: long enough to see and to press in
+    # A greedy evaluation after every episode of a short path, in real time at 16x so that the
+    # evaluation lasts a known time (one start: ~200 s of vehicle time, ~13 s here), longer than the
+    # 3 s link timeout whatever the host's speed; 50 episodes so that training always goes on after.
     term = Terminal([sys.executable, "-m", "auv_sil", "up", "--config", str(CONFIGS / "line.yaml"),
-                     "--agent", "dqnh", "--trainer", "human", "--lockstep", "--episodes", "3",
-                     "--set", "path.length_m=30", "--set", "episode.eval_every=1", "--set", "episode.eval_starts=8",
+                     "--agent", "dqnh", "--trainer", "human", "--speed", "16", "--episodes", "50",
+                     "--set", "path.length_m=30", "--set", "episode.eval_every=1", "--set", "episode.eval_starts=1",
                      "--gcs-port", str(free_udp_port()), "--run-dir", str(tmp_path / "run")], tmp_path)
     try:
         term.wait(r"EVALUATING: greedy episodes, nothing is learned", timeout=180)
         term.keys("g")
         term.wait(r"evaluating: greedy episodes, nothing is learned, so presses are not sent")
-        screens, deadline = [], time.monotonic() + 60
-        while "EVALUATING" in term.text() and time.monotonic() < deadline:  # (6 s here: > the 3 s link timeout)
+        screens, started, deadline = [], time.monotonic(), time.monotonic() + 60
+        while "EVALUATING" in term.text() and time.monotonic() < deadline:
             screens.append(term.text())
             time.sleep(0.2)
+        evaluated_s = time.monotonic() - started
         term.wait(r"\nLEARNING\s+link UP")  # training goes on ...
+        assert evaluated_s > 3.0  # (the link timeout) ...
         assert not [s for s in screens if "link DOWN" in s]  # ... and the link stayed up through the evaluation
         term.keys("Q")
         assert term.finish() == 0
-        assert up_summary(term)["learner"]["station_losses"] == 0
+        summary = up_summary(term)
+        assert summary["interrupted"] is True and summary["learner"]["station_losses"] == 0
     finally:
         term.close()
 
