@@ -11,6 +11,8 @@ row per episode), human_feedback.jsonl, learner.tlog, checkpoint.pt (atomic; eve
 `episode.checkpoint_every` episodes, at the end, on SIGINT/SIGTERM and on the station's request).
 An interrupted episode is not resumed mid-way: its stored transitions are kept and `--resume`
 starts the next episode from the same start conditions and noise seed it would have had.
+A stop during a greedy evaluation gives the evaluation up (nothing of it is kept) and `--resume`
+flies it again before the next episode.
 """
 
 from __future__ import annotations
@@ -46,6 +48,11 @@ from learner.station_link import StationLink
 from autopilot_bridge.rudder_activity import rudder_activity
 
 log = logging.getLogger("learner")
+
+
+class EvaluationStopped(Exception):
+    """A stop asked for during an evaluation: the evaluation is given up (nothing of it is kept
+    or written) and flown again, whole, by `--resume`."""
 
 METRICS = ["episode", "steps", "termination", "mean_abs_d_m", "rms_cross_track_m", "env_return",
            "human_count", "human_sum", "epsilon", "mean_loss", "wall_s", "steps_per_s",
@@ -193,6 +200,8 @@ class Learner:
             if self.station is not None and not self.station.wait_heard(self.config.trainer.connect_timeout_s):
                 log.warning("no ground station heard within %gs: training without it",
                             self.config.trainer.connect_timeout_s)
+            if self.evaluation_pending():  # stopped during it: flown again before training goes on
+                self.evaluate_now()
             while self.episode < episodes and not self.stop_requested:
                 row = self.run_episode_through_link_loss(self.episode + 1)
                 if row is None:  # interrupted mid-episode
@@ -206,8 +215,7 @@ class Learner:
                 log.info("episode %d/%d: %d steps (%s), mean|d| %.2f m, eps %.2f, %.0f steps/s",
                          row["episode"], episodes, row["steps"], row["termination"],
                          row["mean_abs_d_m"], row["epsilon"], row["steps_per_s"])
-                every = self.config.episode.eval_every
-                if every and self.episode % every == 0:
+                if self.evaluation_due():
                     self.evaluate_now()
                 if self.episode % self.config.episode.checkpoint_every == 0:
                     self.checkpoint()
@@ -276,22 +284,48 @@ class Learner:
                 if self.station is not None:
                     self.station.poll(0.0)
 
-    def evaluate_now(self) -> dict[str, Any]:
+    def evaluation_due(self) -> bool:
+        every = self.config.episode.eval_every
+        return bool(every and self.episode and self.episode % every == 0)
+
+    def evaluation_pending(self) -> bool:
+        """An evaluation due after the last episode done that eval.csv does not hold (the run was
+        stopped during it)."""
+        if not self.evaluation_due():
+            return False
+        path = self.run_dir / "eval.csv"
+        if not path.exists():
+            return True
+        with open(path, newline="") as f:
+            return all(int(row["episode"]) != self.episode for row in csv.DictReader(f))
+
+    def evaluate_now(self) -> dict[str, Any] | None:
         """Policy selection (if on), then the policy's greedy evaluation from the fixed starts (and
-        the newest network's, when the policy is an older one); a row of eval.csv."""
+        the newest network's, when the policy is an older one); a row of eval.csv. None: stopped
+        during it (a real-time evaluation lasts minutes), nothing of it kept; `--resume` flies it."""
         if self.station is not None:
             self.station.set_state(feedback.EVALUATING)
+        kept = (self.policy_episode, self.policy_params, self.policy_selection_d, self.policy_rule,
+                self.policy_selection_flight)
         try:
             selection = self._select_policy()
-            chosen_steps = self._choose_greedy_rule() if self.episode == self.episodes_planned else 0
-            if chosen_steps:
-                selection["selection_steps"] += chosen_steps
+            rule_rows = self._choose_greedy_rule() if self.episode == self.episodes_planned else []
+            if rule_rows:
+                selection["selection_steps"] += sum(r["steps"] for r in rule_rows)
             newest_is_policy = self.judged_episode == self.episode
             judged = self._policy_evaluation(self.agent.params if newest_is_policy else self.policy_params)
             newest = {} if newest_is_policy else self._evaluation(self.agent.params)
+        except EvaluationStopped:
+            (self.policy_episode, self.policy_params, self.policy_selection_d, self.policy_rule,
+             self.policy_selection_flight) = kept
+            log.info("stopped during the evaluation after episode %d: given up, --resume flies it again",
+                     self.episode)
+            return None
         finally:
             if self.station is not None:
                 self.station.set_state(feedback.LEARNING)
+        for rule_row in rule_rows:
+            append_row(self.run_dir / "greedy_rules.csv", GREEDY_RULES, rule_row)
         if newest:
             selection["selection_steps"] += newest["steps"]
         row = {"episode": self.episode,
@@ -356,15 +390,15 @@ class Learner:
         return {"selection_mean_abs_d_m": flown["mean_abs_d_m"], "selection_terminations": flown["terminations"],
                 "selection_steps": flown["steps"]}
 
-    def _choose_greedy_rule(self) -> int:
+    def _choose_greedy_rule(self) -> list[dict[str, Any]]:
         """After the last episode: the kept network flown from the selection starts by the
         config's greedy rule and by each of agent.greedy_rule_candidates; the policy keeps the
         calmest (least rudder travel; the first of ties, the config's rule first) of those that
-        lose no start and track within greedy_rule_tolerance of the config's rule. The figures go
-        to greedy_rules.csv. Returns the steps flown (0: nothing to choose)."""
+        lose no start and track within greedy_rule_tolerance of the config's rule. The figures
+        are greedy_rules.csv's rows, returned (none: nothing to choose)."""
         cfg = self.agent.cfg
         if not cfg.greedy_rule_candidates or not cfg.policy_selection_starts or self.policy_episode is None:
-            return 0
+            return []
         rules = [cfg.greedy_rule]
         rules += [r for r in map(GreedyRule.parse, cfg.greedy_rule_candidates) if r not in rules]
         poses = selection_start_poses(self.bridge.path, self.config.episode, cfg.policy_selection_starts)
@@ -380,16 +414,15 @@ class Learner:
                     if i == 0 or (not lost_start(f["terminations"], f["mean_abs_d_m"]) and f["mean_abs_d_m"] <= limit)]
         chosen = min(eligible, key=lambda i: flown[i]["rudder_travel_deg_s"])
         self.policy_rule = rules[chosen]
-        for i, (rule, f) in enumerate(zip(rules, flown)):
-            append_row(self.run_dir / "greedy_rules.csv", GREEDY_RULES,
-                       {"episode": self.episode, "policy_episode": self.policy_episode, "greedy_rule": str(rule),
-                        "mean_abs_d_m": f["mean_abs_d_m"], "rms_cross_track_m": f["rms_cross_track_m"],
-                        "rudder_travel_deg_s": f["rudder_travel_deg_s"],
-                        "rudder_reversals_per_min": f["rudder_reversals_per_min"], "terminations": f["terminations"],
-                        "steps": f["steps"], "eligible": int(i in eligible), "chosen": int(i == chosen)})
+        rows = [{"episode": self.episode, "policy_episode": self.policy_episode, "greedy_rule": str(rule),
+                 "mean_abs_d_m": f["mean_abs_d_m"], "rms_cross_track_m": f["rms_cross_track_m"],
+                 "rudder_travel_deg_s": f["rudder_travel_deg_s"],
+                 "rudder_reversals_per_min": f["rudder_reversals_per_min"], "terminations": f["terminations"],
+                 "steps": f["steps"], "eligible": int(i in eligible), "chosen": int(i == chosen)}
+                for i, (rule, f) in enumerate(zip(rules, flown))]
         log.info("greedy rule after episode %d: %s (%s)", self.episode, self.policy_rule,
                  ", ".join(f"{r} {f['mean_abs_d_m']:.2f} m {f['rudder_travel_deg_s']:.2f} deg/s" for r, f in zip(rules, flown)))
-        return sum(f["steps"] for f in flown)
+        return rows
 
     def _fly_greedy(self, poses: list[Any], noise_seed: int, params: Any, stop_at_lost: bool = False,
                     rule: GreedyRule | None = None) -> dict[str, Any]:
@@ -401,7 +434,7 @@ class Learner:
         results = []
         for i, pose in enumerate(poses, start=1):
             results.append(greedy_episode(self.bridge, self.agent, pose, noise_seed + i, self.config.episode, params,
-                                          self._station_while_evaluating, rule))
+                                          self._between_greedy_steps, rule))
             if stop_at_lost and results[-1]["termination"] != "path_end":
                 break
         return {"mean_abs_d_m": round(float(np.mean([r["mean_abs_d_m"] for r in results])), 4),
@@ -412,18 +445,20 @@ class Learner:
                 **{k: round(float(np.mean([r[k] for r in results])), 4)
                    for k in ("rudder_travel_deg_s", "rudder_reversals_per_min")}}
 
-    def _station_while_evaluating(self) -> None:
+    def _between_greedy_steps(self) -> None:
         """Between greedy steps: keep the station link alive both ways (heartbeats; an evaluation
-        lasts longer than the link timeout) and refuse presses at once: nothing is learned."""
+        lasts longer than the link timeout), refuse presses at once (nothing is learned), and
+        give the evaluation up on a stop (the station's, or a signal's)."""
         station = self.station
-        if station is None:
-            return
-        station.poll(0.0)
-        for reward in station.pending:
-            station.resolve(reward, feedback.REFUSED_NO_STEP, [])
-        station.pending = []
-        if station.stop_requested:
-            self.stop_requested = True
+        if station is not None:
+            station.poll(0.0)
+            for reward in station.pending:
+                station.resolve(reward, feedback.REFUSED_NO_STEP, [])
+            station.pending = []
+            if station.stop_requested:
+                self.stop_requested = True
+        if self.stop_requested:
+            raise EvaluationStopped
 
     def _policy_change(self) -> float | str:
         """policy_change of EVALS, and remember the network for the next evaluation."""

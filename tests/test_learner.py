@@ -200,6 +200,43 @@ def test_resume_continues_exactly_where_the_run_stopped(tmp_path, sim):
     assert comparable(metrics(split)) == comparable(metrics(straight))
 
 
+def evals(run_dir: Path) -> list[dict]:
+    with open(run_dir / "eval.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_stop_during_an_evaluation_gives_it_up_and_resume_flies_it_again(tmp_path, sim):
+    # Evaluations from 6 starts (seconds here, minutes on a real vehicle): SIGINT as the first
+    # one begins must not wait for it. The stopped run keeps its episode and none of the
+    # evaluation; the resumed run flies it again and ends as the run that never stopped.
+    evaluated = ("--agent", "dqne", "--seed", "7", "--set", "episode.eval_every=1", "--set", "episode.eval_starts=6")
+    straight = tmp_path / "straight"
+    summary_of(learn(tmp_path, sim, "--episodes", "2", "--run-dir", str(straight), *evaluated))
+    split = tmp_path / "split"
+    proc = Proc(["learn", "--config", str(CONFIGS / "line.yaml"), "--master", f"udpin:127.0.0.1:{sim}", *SHORT,
+                 "--episodes", "2", "--run-dir", str(split), *evaluated], cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while not ((split / "metrics.csv").exists() and metrics(split)) and proc.proc.poll() is None:
+            assert time.monotonic() < deadline, "no episode finished"
+            time.sleep(0.05)
+        stopped_at = time.monotonic()
+        assert proc.stop(timeout=30) == 0
+        stop_s = time.monotonic() - stopped_at
+    finally:
+        proc.stop()
+    out = proc.summary()
+    assert "given up, --resume flies it again" in proc.stderr, proc.stderr[-3000:]
+    assert out["interrupted"] is True and out["episodes_done"] == 1
+    assert not (split / "eval.csv").exists() and stop_s < 5.0
+    assert proc.stderr.count("checkpoint written after episode 1") == 1
+
+    resumed = summary_of(learn(tmp_path, sim, "--episodes", "2", "--resume", str(split)))
+    assert resumed["episodes_done"] == 2
+    assert comparable(metrics(split)) == comparable(metrics(straight))
+    assert evals(split) == evals(straight)
+
+
 def test_a_corrupted_checkpoint_is_refused_and_the_run_directory_untouched(tmp_path, sim):
     run_dir = tmp_path / "run"
     summary_of(learn(tmp_path, sim, "--agent", "dqne", "--episodes", "1", "--run-dir", str(run_dir)))
