@@ -23,8 +23,10 @@ Simulation-only commands use the standard user command ids of common.xml (no cus
 from __future__ import annotations
 
 import collections
+import errno
 import importlib
 import os
+import socket
 import struct
 import sys
 from typing import NamedTuple
@@ -37,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from pymavlink.generator.mavcrc import mcrf4xx as _mcrf4xx, x25crc  # noqa: E402  (fastcrc's C CRC, a pymavlink dependency)
 
-from auv_sil.connection import connection_problem  # noqa: E402
+from auv_sil.connection import BadConnection, connection_problem  # noqa: E402
 
 MAV_CMD_SIM_STEP = mavlink.MAV_CMD_USER_1
 MAV_CMD_SIM_RESET = mavlink.MAV_CMD_USER_2
@@ -220,6 +222,9 @@ def connect(connection: str, system_id: int, component_id: int, dialect: str = "
             connection, source_system=system_id, source_component=component_id, autoreconnect=True
         )
     except (OSError, ValueError) as err:
+        refusal = _address_refusal(err)
+        if refusal is not None:  # the address given is wrong here: bad input, not a failure
+            raise BadConnection(f"cannot open MAVLink connection {connection!r}: {refusal}") from None
         raise ConnectionError(f"cannot open MAVLink connection {connection!r}: {err}") from err
     if dialect != "common":
         # mavutil's own dialect switch is process-wide; a parser of our own is per link
@@ -227,6 +232,17 @@ def connect(connection: str, system_id: int, component_id: int, dialect: str = "
         conn.mav = module.MAVLink(conn, srcSystem=system_id, srcComponent=component_id)
     conn.mav.robust_parsing = True
     return conn
+
+
+def _address_refusal(err: Exception) -> str | None:
+    """Why the operating system refused the address of a connection string, when that is the
+    reason it could not be opened (the user's to fix); None for other failures."""
+    if isinstance(err, socket.gaierror):
+        return f"unknown host ({err.strerror})"
+    reasons = {errno.EADDRNOTAVAIL: "that host is not an address of this machine, so nothing can listen there",
+               errno.EADDRINUSE: "that port is in use by another program",
+               errno.EACCES: "permission denied (ports below 1024 need privileges)"}
+    return reasons.get(getattr(err, "errno", None))
 
 
 def is_datagram_link(conn) -> bool:

@@ -14,6 +14,7 @@ import json
 import math
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -219,11 +220,25 @@ def run_cli(*args: str, stdin=subprocess.DEVNULL) -> subprocess.CompletedProcess
     (["follow", "--master", "tcp:localhost:x"], "port 'x' is not a number"),
     (["follow", "--set", "link.master=localhost:14540"], "link.master"),
     (["up", "--gcs-port", "70000"], "--gcs-port: port 70000 is out of range"),
+    # well formed, but not ours to listen on (TEST-NET-1: no machine has it; the bind fails locally)
+    (["learn", "--master", "udpin:192.0.2.1:14540"], "'udpin:192.0.2.1:14540': that host is not an address of this machine"),
+    (["station", "--trainer", "simulated", "--learner", "udpin:192.0.2.1:14560"], "not an address of this machine"),
 ])
 def test_a_bad_address_is_refused_in_one_line_naming_it(args, said):
     done = run_cli(*args)
     assert done.returncode == 2, done.stderr
     assert said in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+@pytest.mark.parametrize("command", [["learn", "--master"], ["follow", "--master"]])
+def test_a_port_another_program_holds_is_refused_in_one_line(command):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        address = f"udpin:127.0.0.1:{taken.getsockname()[1]}"
+        done = run_cli(*command, address)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == (f"auv-sil {command[0]}: cannot open MAVLink connection {address!r}: "
+                                   "that port is in use by another program")
 
 
 @pytest.mark.parametrize("command", ["up", "station"])
