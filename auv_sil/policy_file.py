@@ -120,6 +120,9 @@ def read(path: Path) -> Policy:
         raise PolicyFileError(f"{path}: cannot read: {err.strerror}") from None
     if data is None:
         raise PolicyFileError(f"{path}: larger than {MAX_BYTES >> 20} MiB: not an auv-sil policy file")
+    if not data.startswith(b"PK"):  # numpy would try it as a pickle and suggest allow_pickle
+        raise PolicyFileError(f"{path}: not an auv-sil policy file (not a numpy .npz archive; "
+                              "`auv-sil export` writes one)")
     try:
         archive = np.load(io.BytesIO(data), allow_pickle=False)
         if not isinstance(archive, np.lib.npyio.NpzFile):  # a lone .npy array
@@ -127,7 +130,8 @@ def read(path: Path) -> Policy:
         with archive:
             arrays = {name: archive[name] for name in archive.files}
     except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as err:
-        raise PolicyFileError(f"{path}: not an auv-sil policy file (not a numpy archive of arrays: {err})") from None
+        why = "it holds pickled objects, a policy file only arrays of numbers" if "pickle" in str(err) else err
+        raise PolicyFileError(f"{path}: not an auv-sil policy file (not a numpy archive of arrays: {why})") from None
     return _validated(path, arrays)
 
 

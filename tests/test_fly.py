@@ -183,7 +183,11 @@ def test_fly_refuses_a_foreign_file_and_a_policy_for_another_task_in_one_line(tr
     _exported(trained, tmp_path)
     (tmp_path / "not_a_policy.npz").write_bytes(b"PK\x03\x04 nothing")
     np.save(tmp_path / "array.npy", np.zeros(3))
+    (tmp_path / "noise.npz").write_bytes(bytes(range(256)) * 4)
+    np.savez(tmp_path / "objects.npz", W=np.array([{"a": 1}], dtype=object))
     for args, says in ((["--policy", str(tmp_path / "missing.npz")], "no such file"),
+                       (["--policy", str(tmp_path / "noise.npz")], "not a numpy .npz archive"),
+                       (["--policy", str(tmp_path / "objects.npz")], "holds pickled objects"),
                        (["--policy", str(tmp_path / "not_a_policy.npz")], "not an auv-sil policy file"),
                        (["--policy", str(tmp_path / "array.npy")], "not an auv-sil policy file"),
                        (["--policy", str(tmp_path / "policy.npz"), "--config", str(CONFIGS / "sinusoid.yaml")],
@@ -193,7 +197,7 @@ def test_fly_refuses_a_foreign_file_and_a_policy_for_another_task_in_one_line(tr
         done = auv_sil(tmp_path, "fly", *args, "--master", "udpin:127.0.0.1:1")
         assert done.returncode == 2, (args, done.stderr[-2000:])
         (line,) = done.stderr.strip().splitlines()
-        assert says in line and "Traceback" not in line, line
+        assert says in line and "Traceback" not in line and "allow_pickle" not in line, line
 
 
 def test_rudder_figures_of_a_known_series():
