@@ -118,3 +118,20 @@ def test_close_stops_the_simulator_and_a_forgotten_env_does_not_leak_it():
     del forgotten
     gc.collect()
     assert gone(proc)
+
+
+def test_the_training_docs_stable_baselines3_example_runs_as_written(tmp_path):
+    """docs/training.md's example, verbatim, in a fresh interpreter: SB3 trains through the
+    environment and its greedy episode flies the path to its end."""
+    pytest.importorskip("stable_baselines3")
+    import re
+    import subprocess
+    import sys
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
+    example = re.search(r"## Another RL library.*?```python\n(.*?)```", docs, re.S).group(1)
+    done = subprocess.run([sys.executable, "-c", example], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    termination, d = done.stdout.split()[-2:]
+    assert termination == "path_end" and abs(float(d)) < 5.0, done.stdout
