@@ -39,6 +39,7 @@ from auv_sil.feedback import HUMAN_REWARD, name_of
 from auv_sil.geodesy import GeodeticOrigin
 from auv_sil.mav import MAV_CMD_SIM_RESET, MAV_CMD_SIM_STEP, mavlink, mavutil
 from auv_sil.recording import Recorder, recording_id_for, severity_level
+from autopilot_bridge.rudder_activity import rudder_activity
 
 log = logging.getLogger("auv_sil_cli.replay")
 
@@ -210,12 +211,21 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
     last_fix_t: float | None = None
     armed: bool | None = None
     abs_d = [0.0, 0]  # this episode's sum of |d| and count: its tracking error at the next reset
+    servo: list[tuple[float, float]] = []  # this episode's (vehicle time s, rudder rad) from the servo output
+    servo_at_reset: list[int] = []  # len(servo) when a SIM_RESET was sent: what follows is the new pose's
     recorder.set_time(0.0, episode=episode)
 
     def end_episode() -> None:
+        # the simulator answers a reset with the new pose's telemetry before its ack: those servo
+        # samples (the rudder back at neutral) open the next episode, or the reset's jump would
+        # count as rudder travel
+        cut = servo_at_reset[-1] if servo_at_reset else len(servo)
         if abs_d[1]:
-            recorder.log_episode_end(episode, abs_d[0] / abs_d[1], termination=f"{abs_d[1]} fixes")
+            recorder.log_episode_end(episode, abs_d[0] / abs_d[1], termination=f"{abs_d[1]} fixes",
+                                     rudder_travel_deg_s=_servo_travel(servo[:cut]))
         abs_d[:] = [0.0, 0]
+        del servo[:cut]
+        servo_at_reset.clear()
 
     for msg in _messages(tlog):
         kind, src = msg.get_type(), msg.get_srcSystem()
@@ -239,6 +249,7 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
             continue
         if kind == "COMMAND_LONG" and msg.command == MAV_CMD_SIM_RESET and msg.target_system == vehicle:
             pending_reset_id = msg.param5
+            servo_at_reset[:] = [len(servo)]
             continue
         if src != vehicle:
             continue
@@ -297,6 +308,7 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
                 recorder.set_time(clock.now, wall_time_s=wall)
                 recorder.log_scalar("rudder_pwm", pwm)
                 recorder.log_scalar("rudder", steering.degrees(pwm))
+                servo.append((clock.now, math.radians(steering.degrees(pwm))))
                 counts["servo"] += 1
         elif kind == "HEARTBEAT":
             now_armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -334,6 +346,16 @@ def replay_tlog(tlog: str | Path, save: str | Path | None = None, path_config: s
         "wall_duration_s": round(scan.last_wall - scan.first_wall, 3) if scan.first_wall is not None else None,
     }
 
+
+
+def _servo_travel(samples: list[tuple[float, float]]) -> float | None:
+    """An episode's rudder travel (deg/s) from the servo output it logged: the figure the live
+    run reports (autopilot_bridge.rudder_activity), over the servo's samples, spaced as they came
+    (a real autopilot's SERVO_OUTPUT_RAW rate is its own). None under two samples."""
+    if len(samples) < 2 or samples[-1][0] <= samples[0][0]:
+        return None
+    period_s = (samples[-1][0] - samples[0][0]) / (len(samples) - 1)
+    return rudder_activity([rad for _, rad in samples], period_s)["rudder_travel_deg_s"]
 
 @dataclass(frozen=True)
 class Steering:

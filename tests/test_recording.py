@@ -332,6 +332,17 @@ def test_replay_of_a_simulator_tlog_draws_track_truth_path_rudder_and_events(tmp
     assert summary["episodes"] == 1 and any("episode 1: vehicle reset" in t for t in texts)
     errors = temporal(rows, "/plots/tracking_error")  # mean |d| before and after the reset
     assert [r["episode"] for r in errors] == [0, 1] and all(r["Scalars:scalars"][0] > 0 for r in errors)
+    # Rudder travel per episode from the servo output: each episode swings the rudder once from
+    # neutral to full starboard (20 deg) and holds it, so travel x duration is 20 deg (the reset's
+    # jump back to neutral is not travel). A stalled test process trips the failsafe (rudder to
+    # neutral and back: 40 deg more); it says so in the events.
+    travel = temporal(rows, "/plots/rudder_travel")
+    assert [r["episode"] for r in travel] == [0, 1]
+    failsafes = sum("FAILSAFE" in t for t in texts)
+    for row in travel:
+        times = [r["sim_time"] for r in temporal(rows, "/plots/rudder") if r["episode"] == row["episode"]]
+        swung_deg = row["Scalars:scalars"][0] * (max(times) - min(times)) / 1e9  # sim_time in ns
+        assert swung_deg == pytest.approx(20.0, abs=1.0) if not failsafes else swung_deg > 19.0, (swung_deg, failsafes)
     after_reset = [r for r in truth if r["episode"] == 1]
     assert after_reset and math.dist(after_reset[0]["Points2D:positions"][0], [0.0, 0.0]) < 1.0
 
