@@ -12,7 +12,7 @@ silent or cannot be taken literally:
   line-trained policy can fly a lawnmower leg by leg. (c_d would add nothing: on a leg it is a
   function of d alone, and k is 0.)
 - extended=True appends yaw rate (rad/s) and rudder angle (rad): the paper's state has neither,
-  which, with the vehicle's yaw lag, caps what a policy can learn (REFERENCE.md).
+  which, with the vehicle's yaw lag, caps what a policy can learn (docs/sources.md).
 
 Values are raw SI (m, rad, rad/s); any scaling belongs to the agent.
 """

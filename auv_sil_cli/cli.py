@@ -1,4 +1,4 @@
-"""`auv-sil`: one command line for every process of the stack (see DESIGN.md's command line).
+"""`auv-sil`: one command line for every process of the stack (README.md, docs/training.md).
 
 Exit codes: 0 done, 2 bad input (config, arguments), 1 runtime failure. Commands that finish
 print a one-line JSON summary as the last line of stdout.

@@ -8,7 +8,7 @@ the learner's periodic greedy evaluation switched on (`episode.eval_every=K`,
 `episode.eval_starts=3`): after every K-th training episode, 3 greedy episodes (no exploration,
 no learning) from the same fixed starts (+-5 m, +10 / -10 m... `episodes.fixed_start_poses`)
 with the same simulator noise seeds every time. Everything else is the config's defaults
-(REFERENCE.md "DQN settings": learn from step 200, one update per step, batch 64, episode-based
+(learn from step 200, one update per step, batch 64, episode-based
 epsilon 1 -> 0.05 over 20 episodes, gamma 0.95, target copy every 200 updates).
 
 Convergence, precisely (one rule for every run):

@@ -1,6 +1,6 @@
 """Vehicle dynamics, rudder servo and ocean current: tests that catch a wrong model.
 
-Every model-level property runs on all three models; the numbers come from REFERENCE.md
+Every model-level property runs on all three models; the numbers come from docs/sources.md
 (Fossen's remus100 turns on ~21 m at 15 deg rudder, Prestero's on ~6 m, Nomoto on U / (K delta)).
 """
 

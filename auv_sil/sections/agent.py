@@ -121,7 +121,7 @@ REWARD_SOURCES: dict[str, str] = {"dqne": "env", "dqnh": "human", "dqnhe": "both
 class AgentConfig:
     """DQN with experience replay, a hard-copied target network and epsilon-greedy exploration.
 
-    Defaults are tuned for ~100 episodes of ~1,000 steps at 10 Hz (REFERENCE.md): learn from the
+    Defaults are tuned for ~100 episodes of ~1,000 steps at 10 Hz (docs/sources.md): learn from the
     first episode, one update per step, a small network and a fast episode-based epsilon decay.
     """
 
@@ -149,8 +149,8 @@ class AgentConfig:
     learning_rate_decay_episodes: int = 30
     """Training episodes over which the Adam step goes from learning_rate to learning_rate_end."""
     gamma: float | None = None
-    """Discount factor; None: from the preset (0.95: a ~2 s horizon at 10 Hz, as the prototype in
-    REFERENCE.md used)."""
+    """Discount factor; None: from the preset (0.95: a ~2 s horizon at 10 Hz, as the calibration run
+    of docs/sources.md used)."""
     batch_size: int = 64
     """Transitions per gradient step."""
     replay_capacity: int = 100_000
@@ -197,7 +197,7 @@ class AgentConfig:
     epsilon_decay_episodes: int | None = None
     """Linear decay from start to end over this many episodes (0: epsilon_end throughout).
     Episode-based, not step-based: random rudder ends episodes early, so a step count would
-    reach the floor late and unevenly (REFERENCE.md). None: from the preset (20; improved
+    reach the floor late and unevenly (docs/sources.md). None: from the preset (20; improved
     DQNHE 5)."""
     seed: int = 0
     """Seed of network initialisation, exploration and replay sampling."""

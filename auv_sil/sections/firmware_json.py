@@ -5,7 +5,7 @@ backend sends servo PWM, vehicle_sim answers with the vehicle's state; see
 vehicle_sim/ardupilot_json.py). Channels are 1-based servo outputs (SERVOn in ArduPilot); the
 defaults are ArduRover's (SERVO1 = ground steering, SERVO3 = throttle) with rover.parm's ranges.
 
-Steering: PWM above trim turns to STARBOARD (ArduRover's convention, REFERENCE.md), which is a
+Steering: PWM above trim turns to STARBOARD (ArduRover's convention, docs/sources.md), which is a
 positive rudder angle in vehicle_sim.dynamics; trim -> 0, max -> +vehicle.rudder_limit_deg,
 min -> -vehicle.rudder_limit_deg, linear on each side of trim. Throttle: trim is stop; max is
 +vehicle.propeller_max_rpm, min is -propeller_max_rpm (astern), linear on each side; the shaft

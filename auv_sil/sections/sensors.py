@@ -7,7 +7,7 @@ from auv_sil.sections.validation import require
 
 @dataclass(frozen=True)
 class SensorsConfig:
-    """Defaults from REFERENCE.md (DUNE, UUV Simulator, HoloOcean)."""
+    """Defaults from DUNE, UUV Simulator and HoloOcean (docs/sources.md)."""
 
     heading_noise_deg: float = 0.5
     """AHRS heading noise, 1 sigma, deg."""

@@ -45,11 +45,11 @@ class TrainerConfig:
     # --- the simulated trainer (ground_station/oracle.py) ---
     feedback_probability: float = 0.5
     """Probability that the trainer gives feedback on a step (Advise's L, Griffith et al. 2013).
-    0.5 is what the calibration prototype in REFERENCE.md trained DQNH with (line converged in
+    0.5 is what the calibration run of docs/sources.md trained DQNH with (line converged in
     ~9 episodes): an attentive but not tireless trainer."""
     error_rate: float = 0.1
     """Probability that a given feedback has the wrong sign (+0.8 <-> -0.8, +0.5 <-> -0.5);
-    1 - Advise's C, SABL's flip rate eps. 0.1 as in the calibration prototype."""
+    1 - Advise's C, SABL's flip rate eps. 0.1 as in the calibration run (docs/sources.md)."""
     oracle_rule: Literal["direction", "reference"] | None = None
     """How the trainer decides that the action is right; None: from agent.preset (paper:
     direction; improved: reference), filled in by the config loader (`auv_sil.config`), and
@@ -58,7 +58,7 @@ class TrainerConfig:
     the rudder is near neutral (|rudder| <= hold_rudder_deg) -- what a human sees on a display.
     reference: the rudder is within `reference_tolerance_deg` of the LOS-P rudder
     clip(reference_gain * (c_d - c), +-reference_limit_deg) -- the snapped LOS-P labeller of the
-    REFERENCE.md prototype; it prefers one rudder size, so DQNH imitates a proportional law."""
+    calibration run of docs/sources.md; it prefers one rudder size, so DQNH imitates a proportional law."""
     steady_rudder: bool | None = None
     """Also judge the rudder's motion, the helmsman's "leave it alone": a rudder moved (more than
     steady_change_deg since the previous step) while the previous rudder would still have passed
